@@ -1,0 +1,122 @@
+"""Control-step throughput of the full training env: `wrap_for_training(make_env(exo=True))` under `jit`.
+
+One call is one batched control step: 40 physics substeps with the NaN guard, observation, reward,
+termination, brax's episode bookkeeping and auto-reset. Actions are uniform in [-1, 1], so envs fall and
+reset as early in training. Physics steps/s = control steps/s x n_substeps.
+
+  python -m benchmarks.env_step --batch-sizes 1,16 --steps 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks import _common
+from mjx_gait import env as env_lib
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.env_step", description=__doc__.splitlines()[0])
+    _common.add_common_arguments(parser, steps=10, steps_help="control steps timed per configuration")
+    add_arguments(parser)
+    return parser
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episode-length", type=int, default=None,
+                        help="control steps before truncation (default: the env's, 300)")
+    parser.add_argument("--num-starts", type=int, default=8,
+                        help="envs reset once (one compiled reset), tiled over every batch size")
+
+
+def make_start(args: argparse.Namespace):
+    """The env, its training wrapper and a wrapped reset state `[num_starts, ...]`."""
+    env = env_lib.make_env(exo=True, impl=args.impl)
+    wrapped = env_lib.wrap_for_training(env, args.episode_length)
+    keys = jax.random.split(jax.random.key(args.seed), args.num_starts)
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(jax.jit(wrapped.reset)(keys))
+    return env, wrapped, state, time.perf_counter() - t0
+
+
+def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | None = None) -> list[dict]:
+    """Measure every batch size; emits and returns one record each. `start` is `make_start`'s result."""
+    sizes = _common.batch_sizes(args.batch_sizes)
+    budget = _common.Budget(args.max_seconds, args.max_call_seconds)
+    env, wrapped, start_state, reset_s = start or make_start(args)
+    base = {
+        "benchmark": "env_step",
+        "impl": args.impl,
+        "impl_effective": _common.impl_name(env.sys),
+        "n_substeps": env.config.n_substeps,
+        "timestep": env.config.sim_dt,
+        "episode_length": args.episode_length or env.config.episode_length,
+        "reset_compile_and_run_s": round(reset_s, 3),
+    }
+    step = jax.jit(wrapped.step, donate_argnums=0)
+    records = []
+    for batch in sizes:
+        record = {**base, "batch_size": batch}
+        stop = budget.reason_to_stop(batch)
+        if stop:
+            records.append(_common.emit({**record, "status": "skipped", "reason": stop}, args.out))
+            break
+        try:
+            record.update(_measure(env, step, start_state, batch, args))
+        except Exception as exc:
+            record.update(_common.failure(exc))
+            records.append(_common.emit(record, args.out))
+            if record["status"] == "oom":
+                break
+            continue
+        budget.record(batch, record["compile_s"], record["run_s"], record["per_call_s"])
+        if native_steps_per_s:
+            record["ratio_to_native"] = record["physics_steps_per_s"] / native_steps_per_s
+        records.append(_common.emit(record, args.out))
+    return records
+
+
+def _measure(env, step, start_state, batch: int, args) -> dict:
+    state = _common.tile_batch(start_state, batch)
+    keys = jax.random.split(jax.random.key(args.seed + batch), 4)
+    actions = [jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0) for k in keys]
+    compiled, compile_s = _common.compile_aot(step, state, actions[0])
+    dones = []
+
+    def call(s, i):
+        s = compiled(s, actions[i % len(actions)])
+        dones.append(s.done)  # device arrays; summed after timing
+        return s
+
+    t0 = time.perf_counter()
+    state, timing = _common.run_timed(call, state, warmup=args.warmup, steps=math.ceil(args.steps))
+    run_s = time.perf_counter() - t0
+    rate = batch * timing["timed_calls"] / timing["timed_s"]
+    done = np.asarray(jnp.stack(dones[-timing["timed_calls"]:]))
+    return {
+        "status": "ok",
+        "dtype": str(state.pipeline_state.qpos.dtype),
+        "compile_s": round(compile_s, 3),
+        "run_s": round(run_s, 3),
+        **timing,
+        "control_steps_per_s": rate,
+        "physics_steps_per_s": rate * env.config.n_substeps,
+        "control_steps_per_s_per_env": rate / batch,
+        "episodes_ended_per_control_step": float(done.mean()),
+        "nan_fraction": float(np.asarray(state.metrics["nan"]).mean()),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    run(_common.finish(build_parser(), argv))
+
+
+if __name__ == "__main__":
+    main()

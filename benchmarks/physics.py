@@ -1,0 +1,167 @@
+"""MJX physics throughput of the gait model (exo on, dt 1/1200): a vmapped `mjx.step`, and one control step.
+
+Modes: "step" times one jitted `jax.vmap(mjx.step)`; "scan" times one jitted `lax.scan` of `n_substeps`
+(40) of it with the control held, i.e. the physics of one 30 Hz control step. Envs start at reference
+poses from `env.reset` and get a fresh uniform random excitation in every call. `--variants` rebuilds
+the model with other `ModelOptions` (solver iterations, cone, ...) to record their measured effect.
+
+  python -m benchmarks.physics --batch-sizes 1,16 --steps 400
+  python -m benchmarks.physics --modes scan --variants "default;iterations=1;cone=elliptic"
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from benchmarks import _common
+from mjx_gait import env as env_lib
+from mjx_gait import model as model_lib
+
+MODES = ("step", "scan")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.physics", description=__doc__.splitlines()[0])
+    _common.add_common_arguments(
+        parser, steps=400, steps_help="physics steps timed per configuration (rounded up to whole calls)"
+    )
+    add_arguments(parser)
+    return parser
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--modes", default="step,scan", help="comma-separated subset of: " + ",".join(MODES))
+    parser.add_argument(
+        "--variants",
+        default="default",
+        help="';'-separated ModelOptions overrides, each 'field=value,field=value' or 'default', "
+        "e.g. 'default;iterations=1;ls_iterations=4;cone=elliptic;jacobian=sparse'",
+    )
+    parser.add_argument("--num-starts", type=int, default=8, help="distinct reset poses tiled over the batch")
+
+
+def parse_variants(text: str) -> list[dict]:
+    """'default;iterations=1,ls_iterations=4' -> [{}, {'iterations': 1, 'ls_iterations': 4}]."""
+    fields = {f.name: f for f in dataclasses.fields(model_lib.ModelOptions)}
+    defaults = model_lib.ModelOptions()
+    variants = []
+    for chunk in text.split(";"):
+        chunk = chunk.strip()
+        if not chunk or chunk == "default":
+            variants.append({})
+            continue
+        variant = {}
+        for item in chunk.split(","):
+            name, _, value = item.partition("=")
+            name = name.strip()
+            if name not in fields or name == "timestep":
+                raise SystemExit(f"unknown or fixed model option {name!r}; allowed: {sorted(set(fields) - {'timestep'})}")
+            kind = type(getattr(defaults, name))
+            variant[name] = value.strip().lower() in ("1", "true", "yes") if kind is bool else kind(value.strip())
+        model_lib.ModelOptions(**variant)  # validates
+        variants.append(variant)
+    return variants
+
+
+def make_physics_fn(sys, mode: str, n_substeps: int):
+    """`fn(data [B], ctrl [B, nu]) -> data` for one physics step ("step") or one control step ("scan")."""
+    step = jax.vmap(lambda d: mjx.step(sys, d))
+    if mode == "step":
+        return lambda d, ctrl: step(d.replace(ctrl=ctrl))
+
+    def control_step(d, ctrl):
+        d = d.replace(ctrl=ctrl)
+        return jax.lax.scan(lambda d, _: (step(d), None), d, None, length=n_substeps)[0]
+
+    return control_step
+
+
+def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None,
+        native_steps_per_s: float | None = None) -> list[dict]:
+    """Measure every (variant, mode, batch size); emits and returns one record each."""
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    if not set(modes) <= set(MODES):
+        raise SystemExit(f"--modes must be a subset of {MODES}, got {args.modes!r}")
+    sizes = _common.batch_sizes(args.batch_sizes)
+    budget = _common.Budget(args.max_seconds, args.max_call_seconds)
+    records = []
+    for variant in parse_variants(args.variants):
+        env = env_lib.make_env(exo=True, impl=args.impl, model=model_lib.ModelOptions(**variant))
+        if starts is None:
+            starts = _common.reset_states(env, args.num_starts, args.seed)
+        opts = env.config.model_options
+        base = {
+            "benchmark": "physics",
+            "impl": args.impl,
+            "impl_effective": _common.impl_name(env.sys),
+            "variant": variant or "default",
+            "model_options": {k: v for k, v in dataclasses.asdict(opts).items() if k != "floor_size"},
+            "timestep": env.config.sim_dt,
+            "n_substeps": env.config.n_substeps,
+        }
+        for mode in modes:
+            budget.new_series()
+            per_call = 1 if mode == "step" else env.config.n_substeps
+            calls = max(1, math.ceil(args.steps / per_call))
+            for batch in sizes:
+                record = {**base, "mode": mode, "batch_size": batch, "steps_per_call": per_call}
+                stop = budget.reason_to_stop(batch)
+                if stop:
+                    records.append(_common.emit({**record, "status": "skipped", "reason": stop}, args.out))
+                    break
+                try:
+                    record.update(_measure(env, starts, mode, batch, calls, args))
+                except Exception as exc:  # OOM or a backend failure: record it, try no larger batch
+                    record.update(_common.failure(exc))
+                    records.append(_common.emit(record, args.out))
+                    if record["status"] == "oom":
+                        break
+                    continue
+                budget.record(batch, record["compile_s"], record["run_s"], record["per_call_s"])
+                if native_steps_per_s:
+                    record["ratio_to_native"] = record["physics_steps_per_s"] / native_steps_per_s
+                records.append(_common.emit(record, args.out))
+    return records
+
+
+def _measure(env, starts, mode: str, batch: int, calls: int, args) -> dict:
+    data = _common.batched_data(env.sys, starts, batch)
+    ctrls = _common.random_controls(env.mj_model, jax.random.key(args.seed + batch), 4, batch, data.ctrl.dtype)
+    fn = jax.jit(make_physics_fn(env.sys, mode, env.config.n_substeps), donate_argnums=0)
+    compiled, compile_s = _common.compile_aot(fn, data, ctrls[0])
+    t0 = time.perf_counter()
+    data, timing = _common.run_timed(lambda d, i: compiled(d, ctrls[i % len(ctrls)]), data,
+                                     warmup=args.warmup, steps=calls)
+    run_s = time.perf_counter() - t0
+    steps_per_call = 1 if mode == "step" else env.config.n_substeps
+    rate = batch * steps_per_call * calls / timing["timed_s"]
+    finite = np.asarray(jnp.isfinite(data.qpos).all(axis=-1) & jnp.isfinite(data.qvel).all(axis=-1))
+    return {
+        "status": "ok",
+        "dtype": str(data.qpos.dtype),
+        "compile_s": round(compile_s, 3),
+        "run_s": round(run_s, 3),
+        **timing,
+        "physics_steps_per_s": rate,
+        "physics_steps_per_s_per_env": rate / batch,
+        "realtime_factor_per_env": rate / batch * env.config.sim_dt,
+        "nonfinite_envs": int((~finite).sum()),
+        "final_mean_pelvis_height": float(np.nanmean(np.asarray(data.qpos[:, 2]))),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    run(_common.finish(build_parser(), argv))
+
+
+if __name__ == "__main__":
+    main()

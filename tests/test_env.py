@@ -1,0 +1,102 @@
+"""The gait env: jit reset/step, documented shapes, reward at the reference, NaN handling, batched alpha."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_gait import env as env_lib
+from mjx_gait import model as model_lib
+
+
+def test_shapes_and_agents(exo_env, exo_env_fns):
+    reset, _ = exo_env_fns
+    s = reset(jax.random.PRNGKey(0))
+    assert s.obs["state"].shape == (65,)
+    assert s.obs["critic"].shape == (65 + 10 + 26 + 1,)
+    assert exo_env.observation_size == {"state": (65,), "critic": (102,)}
+    assert exo_env.action_size == 27
+    np.testing.assert_array_equal(exo_env.agent_actions["human"], np.arange(26))
+    np.testing.assert_array_equal(exo_env.agent_actions["exo"], [26])
+
+
+def test_reset_is_on_the_reference(exo_env, exo_env_fns):
+    reset, _ = exo_env_fns
+    for seed in range(3):
+        s = reset(jax.random.PRNGKey(seed))
+        d = s.pipeline_state
+        assert 0.85 < float(d.qpos[2]) < 0.97  # pelvis height of the reference pose
+        assert float(jnp.abs(d.act).max()) == 0.0
+        terms, joint_err = exo_env.reward_terms(d, d.act)
+        dt = exo_env.config.ctrl_dt
+        # On the reference every term is at its maximum dt (eq. 4), up to table interpolation.
+        assert float(terms["qpos"]) == pytest.approx(dt, rel=1e-3)
+        assert float(terms["ee"]) == pytest.approx(dt, rel=1e-3)
+        assert float(terms["qvel"]) == pytest.approx(dt, rel=2e-2)
+        assert float(terms["delta_a"]) == pytest.approx(dt, rel=1e-6)
+        assert float(joint_err) < 1e-2
+        obs = np.asarray(s.obs["state"])
+        phase = float(exo_env.phase(d))
+        np.testing.assert_allclose(obs[63:65], [np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)], atol=1e-5)
+        np.testing.assert_allclose(obs[24], d.qpos[2], atol=1e-6)
+
+
+def test_step_rollout_no_nan_and_metrics(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    s = reset(jax.random.PRNGKey(1))
+    rng = np.random.default_rng(0)
+    t0 = float(s.pipeline_state.time)
+    for _ in range(4):
+        s = step(s, jnp.asarray(rng.uniform(-1, 1, 27), jnp.float32))
+        assert np.isfinite(np.asarray(s.obs["state"])).all()
+        assert np.isfinite(float(s.reward))
+    assert float(s.pipeline_state.time) - t0 == pytest.approx(4 / 30, abs=1e-4)
+    for key in ("reward/qpos", "reward/qvel", "reward/ee", "reward/delta_a", "nan", "fell", "exo_torque"):
+        assert key in s.metrics
+    # Exo action -1 maps to ctrl -1 = -100 N·m; action +1 to no assistance.
+    a = jnp.zeros(27).at[26].set(-1.0)
+    s2 = step(s, a)
+    assert float(s2.metrics["exo_torque"]) == pytest.approx(-100.0)
+    assert float(step(s, a.at[26].set(1.0)).metrics["exo_torque"]) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_nan_ends_episode_without_propagating(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    s = reset(jax.random.PRNGKey(2))
+    bad = s.replace(pipeline_state=s.pipeline_state.replace(qvel=s.pipeline_state.qvel.at[10].set(jnp.nan)))
+    out = step(bad, jnp.zeros(27))
+    assert float(out.done) == 1.0 and float(out.metrics["nan"]) == 1.0
+    assert np.isfinite(np.asarray(out.obs["state"])).all()
+    assert float(out.reward) == 0.0
+
+
+def test_batched_alpha_changes_right_forces_only(exo_env):
+    s = exo_env.reset(jax.random.PRNGKey(3))
+    d = s.pipeline_state.replace(act=jnp.full(26, 0.5), ctrl=jnp.zeros(exo_env.sys.nu))
+    models = jax.vmap(exo_env.with_strength)(jnp.array([1.0, 0.5]))
+    forces = jax.jit(jax.vmap(lambda m: mjx.forward(m, d).actuator_force, in_axes=(0,)))(models)
+    forces = np.asarray(forces)[:, :26]
+    np.testing.assert_allclose(forces[1, :13], 0.5 * forces[0, :13], rtol=1e-5)
+    np.testing.assert_allclose(forces[1, 13:], forces[0, 13:], rtol=1e-6)
+    assert np.abs(forces[0, :13]).min() > 0
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="integer"):
+        env_lib.EnvConfig(ctrl_dt=1 / 30, sim_dt=1 / 1000.5)
+    with pytest.raises(ValueError, match="critic_obs"):
+        env_lib.EnvConfig(critic_obs="everything")
+    with pytest.raises(ValueError, match="impl"):
+        env_lib.EnvConfig(impl="cuda")
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        env_lib.EnvConfig(alpha=1.2)
+    with pytest.raises(ValueError, match="unknown env option"):
+        env_lib.make_env(speed=1.0)
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        env_lib.GaitEnv.strength_randomization(object.__new__(env_lib.GaitEnv), [1.0, 0.0])
+
+
+def test_muscle_order_matches_actuators(exo_env):
+    names = [exo_env.mj_model.actuator(i).name for i in range(26)]
+    assert tuple(names) == model_lib.MUSCLES

@@ -1,0 +1,430 @@
+"""Tests of mjx_gait's multi-agent PPO: losses vs hand/loop references, config checks, toy-env learning."""
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from brax.training.acme import running_statistics
+from toy_env import ToyReachEnv
+
+from mjx_gait import losses, ppo
+from mjx_gait.networks import gaussian_log_prob
+
+TINY = ppo.PRESETS["tiny"]
+
+
+def _gae_reference(rewards, values, bootstrap, terminations, truncations, truncation_values, gamma, lam):
+    """SB3's loop: fold the truncation bootstrap into the reward, then plain GAE with dones."""
+    rewards = rewards + gamma * truncation_values * truncations
+    dones = np.maximum(terminations, truncations)
+    num_steps, num_envs = rewards.shape
+    advantages = np.zeros((num_steps, num_envs))
+    for b in range(num_envs):
+        last = 0.0
+        for t in reversed(range(num_steps)):
+            next_value = bootstrap[b] if t == num_steps - 1 else values[t + 1, b]
+            not_done = 1.0 - dones[t, b]
+            delta = rewards[t, b] + gamma * next_value * not_done - values[t, b]
+            last = delta + gamma * lam * not_done * last
+            advantages[t, b] = last
+    return advantages, advantages + values
+
+
+@pytest.mark.parametrize("given_truncation_values", [True, False])
+def test_gae_matches_python_loop(given_truncation_values):
+    rng = np.random.default_rng(0)
+    shape = (9, 6)
+    rewards, values, truncation_values = (rng.normal(size=shape) for _ in range(3))
+    bootstrap = rng.normal(size=shape[1])
+    # Exclusive flags, as brax's EpisodeWrapper sets them; both kinds of episode end appear.
+    ends = rng.uniform(size=shape)
+    terminations = (ends < 0.15).astype(np.float64)
+    truncations = ((ends >= 0.15) & (ends < 0.3)).astype(np.float64)
+    assert terminations.sum() > 0 and truncations.sum() > 0
+    if not given_truncation_values:
+        truncation_values = values  # the documented default: V(s_t) of the truncated step
+    advantages, targets = losses.compute_gae(
+        jnp.asarray(rewards, jnp.float32),
+        jnp.asarray(values, jnp.float32),
+        jnp.asarray(bootstrap, jnp.float32),
+        jnp.asarray(terminations, jnp.float32),
+        jnp.asarray(truncations, jnp.float32),
+        gamma=0.97,
+        gae_lambda=0.9,
+        truncation_values=jnp.asarray(truncation_values, jnp.float32) if given_truncation_values else None,
+    )
+    want_advantages, want_targets = _gae_reference(
+        rewards, values, bootstrap, terminations, truncations, truncation_values, 0.97, 0.9
+    )
+    np.testing.assert_allclose(advantages, want_advantages, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(targets, want_targets, rtol=1e-5, atol=1e-5)
+
+
+def test_gae_truncation_bootstraps_instead_of_zeroing():
+    # One env, two steps, gamma 0.5, lambda 1. Step 0 is truncated with V(final obs) = 4:
+    #   A_0 = r_0 + 0.5 * 4 - V_0 = 1 + 2 - 1 = 2 (no trace from step 1 across the episode end);
+    #   A_1 = r_1 + 0.5 * bootstrap - V_1 = 1 + 0.5 * 6 - 2 = 2.
+    advantages, targets = losses.compute_gae(
+        jnp.array([[1.0], [1.0]]),
+        jnp.array([[1.0], [2.0]]),
+        jnp.array([6.0]),
+        jnp.zeros((2, 1)),
+        jnp.array([[1.0], [0.0]]),
+        gamma=0.5,
+        gae_lambda=1.0,
+        truncation_values=jnp.array([[4.0], [0.0]]),
+    )
+    np.testing.assert_allclose(advantages[:, 0], [2.0, 2.0])
+    np.testing.assert_allclose(targets[:, 0], [3.0, 4.0])
+
+
+def test_clipped_surrogate_hand_computed():
+    # eps = 0.2; per sample min(r A, clip(r, 0.8, 1.2) A):
+    #   r 1.3, A  2: min(2.6, 2.4)   =  2.4   (clipped)
+    #   r 0.5, A  2: min(1.0, 1.6)   =  1.0   (outside the range, but min keeps the unclipped term)
+    #   r 0.5, A -1: min(-0.5, -0.8) = -0.8   (clipped)
+    #   r 1.1, A -1: min(-1.1, -1.1) = -1.1   (inside)
+    # loss = -(2.4 + 1.0 - 0.8 - 1.1) / 4 = -0.375; clip fraction = 3/4 (|r - 1| > 0.2 for r 1.3, 0.5, 0.5).
+    # approx KL = mean((r - 1) - log r)
+    #   = ((0.3 - log 1.3) + 2 (-0.5 - log 0.5) + (0.1 - log 1.1)) / 4 = (0.037636 + 0.386294 + 0.004690) / 4.
+    ratios = jnp.array([1.3, 0.5, 0.5, 1.1])
+    advantages = jnp.array([2.0, 2.0, -1.0, -1.0])
+    old_log_prob = jnp.array([0.1, -0.2, 0.3, -0.4])
+    loss, stats = losses.compute_policy_loss(old_log_prob + jnp.log(ratios), old_log_prob, advantages, 0.2)
+    np.testing.assert_allclose(loss, -0.375, atol=1e-6)
+    np.testing.assert_allclose(stats["clip_fraction"], 0.75)
+    kl = ((0.3 - math.log(1.3)) + 2 * (-0.5 - math.log(0.5)) + (0.1 - math.log(1.1))) / 4
+    np.testing.assert_allclose(stats["approx_kl"], kl, rtol=1e-5)
+    np.testing.assert_allclose(kl, (0.037636 + 0.386294 + 0.004690) / 4, atol=1e-6)
+
+
+def test_value_loss_and_total_hand_computed():
+    values, old_values, targets = jnp.array([1.0, 2.0]), jnp.array([0.5, 2.5]), jnp.array([2.0, 1.0])
+    # Unclipped: mean((2 - 1)^2, (1 - 2)^2) = 1.
+    np.testing.assert_allclose(losses.compute_value_loss(values, old_values, targets), 1.0)
+    # SB3 clip 0.2 clips the prediction: 0.5 + 0.2 = 0.7 and 2.5 - 0.2 = 2.3, so mean(1.3^2, 1.3^2) = 1.69.
+    np.testing.assert_allclose(losses.compute_value_loss(values, old_values, targets, 0.2), 1.69, rtol=1e-6)
+    # Total: ratios 1 (policy loss -mean(A) = -0.5 for A = [0, 1] per agent), entropies 2 and 3,
+    # value loss 1: 0.5 * 1 + (-0.5 - 0.1 * 2) + (-0.5 - 0.1 * 3) = -1.0.
+    zeros = jnp.zeros(2)
+    total, metrics = losses.compute_ppo_loss(
+        {"human": zeros, "exo": zeros},
+        {"human": zeros, "exo": zeros},
+        {"human": jnp.full(2, 2.0), "exo": jnp.full(2, 3.0)},
+        values,
+        old_values,
+        jnp.array([0.0, 1.0]),
+        targets,
+        clip_epsilon=0.2,
+        value_clip_epsilon=None,
+        entropy_coef=0.1,
+        value_coef=0.5,
+    )
+    np.testing.assert_allclose(total, -1.0, atol=1e-6)
+    np.testing.assert_allclose(metrics["loss/policy/exo"], -0.5)
+    np.testing.assert_allclose(metrics["entropy/exo"], 3.0)
+
+
+def _random_batch(env, config, num=64, seed=0):
+    rng = np.random.default_rng(seed)
+    layout = ppo.agent_layout(env)
+    sizes = env.observation_size
+    f32 = lambda *shape: jnp.asarray(rng.normal(size=shape), jnp.float32)  # noqa: E731
+    return ppo.PPOBatch(
+        observation={key: f32(num, *sizes[key]) for key in ("state", "critic")},
+        raw_action={name: f32(num, idx.size) for name, idx in layout.items()},
+        log_prob={name: f32(num) - 3.0 for name in layout},
+        value=f32(num),
+        advantage=f32(num),
+        value_target=f32(num),
+    )
+
+
+def test_actors_get_gradients_only_from_their_own_ratio_with_shared_advantages():
+    env = ToyReachEnv(exo=True)
+    ppo_networks = ppo.make_networks(env, TINY)
+    params = ppo_networks.init(jax.random.PRNGKey(1))
+    batch = _random_batch(env, TINY)
+    normalizer = running_statistics.init_state({"state": jnp.zeros(4), "critic": jnp.zeros(8)})
+    loss_fn = ppo.make_loss_fn(ppo_networks, TINY)
+    terms = ("loss/policy/human", "loss/policy/exo", "loss/value")
+
+    @jax.jit
+    def probe(params, batch):
+        term = lambda p, b, name: loss_fn(p, b, normalizer)[1][name]  # noqa: E731
+        grad_norms = {
+            name: {net: optax.tree.norm(g) for net, g in jax.grad(term)(params, batch, name).items()}
+            for name in terms
+        }
+        advantage_grads = {name: jax.grad(term, argnums=1)(params, batch, name).advantage for name in terms}
+        # Reference: each agent's surrogate on its own log-probs with the one normalized advantage array.
+        shared = losses.normalize_advantages(batch.advantage)
+        obs = running_statistics.normalize(batch.observation, normalizer, max_abs_value=TINY.obs_clip)
+        reference = {}
+        for agent, actor in ppo_networks.actors.items():
+            mean, log_std = actor.apply(params[agent], obs["state"])
+            log_prob = gaussian_log_prob(batch.raw_action[agent], mean, log_std)
+            reference[agent], _ = losses.compute_policy_loss(
+                log_prob, batch.log_prob[agent], shared, TINY.clip_epsilon
+            )
+        return grad_norms, advantage_grads, reference, loss_fn(params, batch, normalizer)[1]
+
+    grad_norms, advantage_grads, reference, metrics = jax.device_get(probe(params, batch))
+    human, exo, value = (grad_norms[name] for name in terms)
+    assert human["human"] > 0 and human["exo"] == 0.0 and human["critic"] == 0.0
+    assert exo["exo"] > 0 and exo["human"] == 0.0 and exo["critic"] == 0.0
+    assert value["critic"] > 0 and value["human"] == 0.0 and value["exo"] == 0.0
+    for agent in ("human", "exo"):
+        np.testing.assert_allclose(metrics[f"loss/policy/{agent}"], reference[agent], rtol=1e-6)
+        assert np.abs(advantage_grads[f"loss/policy/{agent}"]).sum() > 0
+    np.testing.assert_array_equal(advantage_grads["loss/value"], 0.0)
+
+
+@pytest.mark.parametrize(
+    "overrides, fragment",
+    [
+        ({"num_envs": 0}, "num_envs=0; must be a positive int"),
+        ({"unroll_length": 2.5}, "unroll_length=2.5; must be a positive int"),
+        ({"num_epochs": True}, "num_epochs=True; must be a positive int"),
+        ({"gamma": 0.0}, r"gamma=0.0; must satisfy 0 < gamma <= 1"),
+        ({"gamma": 1.5}, r"gamma=1.5; must satisfy 0 < gamma <= 1"),
+        ({"gae_lambda": -0.1}, r"gae_lambda=-0.1"),
+        ({"learning_rate": 0.0}, r"learning_rate=0.0; must be > 0"),
+        ({"max_grad_norm": -1.0}, r"max_grad_norm=-1.0; must be > 0 or None"),
+        ({"entropy_coef": -0.01}, r"entropy_coef=-0.01; must be >= 0"),
+        ({"minibatch_size": 48}, r"minibatch_size=48 must divide num_envs \* unroll_length = 8 \* 16 = 128"),
+        ({"activation": "sigmoid"}, r"activation='sigmoid'; allowed: \["),
+        (
+            {"critic_hidden_sizes": (16, 0)},
+            r"critic_hidden_sizes=\(16, 0\); must be a tuple of positive ints",
+        ),
+        ({"actor_hidden_sizes": {"human": (8, -1)}}, r"actor_hidden_sizes\['human'\]=\(8, -1\)"),
+        ({"policy_obs_key": ""}, r"policy_obs_key=''"),
+    ],
+)
+def test_config_validation_names_the_bad_value(overrides, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        dataclasses.replace(TINY, **overrides)
+
+
+def test_presets():
+    paper = ppo.PRESETS["paper"]
+    assert (paper.gamma, paper.gae_lambda, paper.learning_rate, paper.clip_epsilon) == (
+        0.99,
+        0.95,
+        5e-5,
+        0.15,
+    )
+    assert (paper.num_envs, paper.unroll_length, paper.minibatch_size, paper.num_epochs) == (
+        32,
+        2048,
+        16384,
+        20,
+    )
+    assert (paper.entropy_coef, paper.value_coef, paper.max_grad_norm) == (0.0, 0.5, 0.5)
+    assert paper.batch_size == 65536 and paper.num_minibatches == 4
+    assert paper.num_iterations == math.ceil(4e8 / 65536)
+    gpu = ppo.PRESETS["gpu"]
+    assert gpu.num_envs == 4096 and gpu.batch_size % gpu.minibatch_size == 0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        paper.num_envs = 1
+
+
+def test_agent_layout_must_partition_the_action():
+    class Overlapping(ToyReachEnv):
+        agent_actions = {"human": np.arange(3), "exo": np.array([2])}
+
+    with pytest.raises(ValueError, match=r"indices owned by 0 agents: \[3\], by several: \[2\]"):
+        ppo.agent_layout(Overlapping())
+
+
+def _returns(metrics) -> np.ndarray:
+    return np.asarray(metrics["episode/return"], np.float64)
+
+
+def test_two_agents_learn_toy_env_and_vmap_over_seeds():
+    config = dataclasses.replace(TINY, num_envs=16, minibatch_size=64)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config)
+    states = jax.vmap(init_fn)(jax.random.split(jax.random.PRNGKey(0), 2))
+    update = jax.jit(jax.vmap(update_fn))
+    history = []
+    for _ in range(40):
+        states, metrics = update(states)
+        history.append(_returns(metrics))
+    history = np.stack(history)  # [iteration, seed]; nan where no episode ended
+    early, late = np.nanmean(history[:3], axis=0), np.nanmean(history[-5:], axis=0)
+    print(f"two agents, return per seed: first 3 iterations {early}, last 5 {late}")
+    # A random policy earns ~5-10 per episode (episodes end early); near-optimal is ~45 of 50.
+    assert np.all(late > early + 20.0) and np.all(late > 35.0)
+    assert not np.allclose(
+        states.params["exo"]["params"]["log_std"][0], states.params["exo"]["params"]["log_std"][1]
+    )
+    np.testing.assert_array_equal(states.iteration, [40, 40])
+    assert int(jax.tree.map(lambda x: x[0], states.env_steps)) == 40 * config.env_steps_per_iteration
+    for key in (
+        "loss/policy/human",
+        "loss/policy/exo",
+        "entropy/exo",
+        "approx_kl/human",
+        "clip_fraction/exo",
+        "loss/value",
+        "env/reward/dist",
+        "env/reward/alive",
+        "episode/length",
+        "rollout/reward",
+        "learning_rate",
+    ):
+        assert metrics[key].shape == (2,), key
+    np.testing.assert_allclose(metrics["env/reward/alive"], 1.0)
+    np.testing.assert_allclose(metrics["learning_rate"], config.learning_rate)
+
+
+def _equal(a, b) -> bool:
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        bool(jnp.array_equal(x, y)) for x, y in zip(leaves_a, leaves_b, strict=True)
+    )
+
+
+@pytest.fixture(scope="module")
+def human_only_run():
+    """Stage-1 analogue: the human alone on the toy env, 40 iterations in one compiled `make_train` scan."""
+    train = jax.jit(ppo.make_train(ToyReachEnv(exo=False), TINY, num_iterations=40))
+    state, metrics = train(jax.random.PRNGKey(3))
+    return state, np.asarray(metrics["episode/return"]), jax.tree.map(lambda x: x[-1], metrics)
+
+
+def test_single_agent_learns_toy_env(human_only_run):
+    state, history, metrics = human_only_run
+    early, late = np.nanmean(history[:3]), np.nanmean(history[-5:])
+    print(f"human only, return: first 3 iterations {early:.1f}, last 5 {late:.1f}")
+    assert late > early + 20.0 and late > 35.0
+    assert set(state.params) == {"human", "critic"}
+    assert "loss/policy/exo" not in metrics
+
+
+def test_transfer_init_keeps_given_networks_and_adds_fresh_exo(human_only_run):
+    stage1, _, _ = human_only_run
+    env = ToyReachEnv(exo=True)
+    init_fn, _ = ppo.make_ppo(env, TINY)
+    rng = jax.random.PRNGKey(7)
+    fresh = init_fn(rng)
+    transferred = init_fn(
+        rng,
+        params={"human": stage1.params["human"], "critic": stage1.params["critic"]},
+        normalizer=stage1.normalizer,
+    )
+    assert _equal(transferred.params["human"], stage1.params["human"])
+    assert _equal(transferred.params["critic"], stage1.params["critic"])
+    assert _equal(transferred.params["exo"], fresh.params["exo"])
+    assert _equal(transferred.normalizer, stage1.normalizer)
+    # The transferred human acts as in stage 1; the new exo starts near 0 (small output-layer init).
+    stage1_policy = ppo.make_policy(ToyReachEnv(exo=False), TINY)
+    policy = ppo.make_policy(env, TINY)
+
+    @jax.jit
+    def act(obs):
+        return (
+            stage1_policy(stage1.params, stage1.normalizer, obs),
+            policy(transferred.params, transferred.normalizer, obs),
+            policy(
+                transferred.params, transferred.normalizer, obs, jax.random.PRNGKey(0), deterministic=False
+            ),
+        )
+
+    stage1_action, action, sampled = act(stage1.env_state.obs)
+    assert action.shape == (TINY.num_envs, 4) and stage1_action.shape == (TINY.num_envs, 3)
+    np.testing.assert_allclose(action[:, :3], stage1_action, atol=1e-6)
+    assert float(jnp.max(jnp.abs(action[:, 3]))) < 0.1
+    assert float(jnp.max(jnp.abs(sampled))) <= 1.0 and not np.allclose(sampled, action)
+    with pytest.raises(ValueError, match="needs an rng"):
+        policy(transferred.params, transferred.normalizer, stage1.env_state.obs, deterministic=False)
+
+
+def test_transfer_init_rejects_mismatched_shapes():
+    env = ToyReachEnv(exo=True)
+    init_fn, _ = ppo.make_ppo(env, TINY)
+    rng = jax.random.PRNGKey(0)
+    # The critic reads 8 inputs; an actor's params read 4.
+    wrong_input = ppo.make_networks(env, dataclasses.replace(TINY, policy_obs_key="critic")).init(rng)
+    with pytest.raises(
+        ValueError, match=r"init params for 'human'.*have shape \(8, 16\), expected \(4, 16\)"
+    ):
+        init_fn(rng, params={"human": wrong_input["human"]})
+    with pytest.raises(ValueError, match=r"unknown network 'prosthesis'"):
+        init_fn(rng, params={"prosthesis": wrong_input["human"]})
+    small = running_statistics.init_state({"state": jnp.zeros(3), "critic": jnp.zeros(8)})
+    with pytest.raises(
+        ValueError, match=r"normalizer statistics for obs 'state' have shape \(3,\).*shape \(4,\)"
+    ):
+        init_fn(rng, normalizer=small)
+
+
+_DATA_PARALLEL_SCRIPT = textwrap.dedent(
+    """
+    import dataclasses, functools, json, sys
+    sys.path.insert(0, sys.argv[1])
+    import jax, jax.numpy as jnp
+    from jax.sharding import NamedSharding, PartitionSpec as P
+    from toy_env import ToyReachEnv
+    from mjx_gait import ppo
+
+    # One minibatch per epoch, so 1 and 2 devices see the same global minibatch.
+    config = dataclasses.replace(ppo.PRESETS["tiny"], minibatch_size=128)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config)
+    mesh = jax.make_mesh((2,), ("d",))
+    specs = ppo.TrainState(params=P(), opt_state=P(), normalizer=P(), env_state=P("d"), rng=P(),
+                           iteration=P(), env_steps=P())
+    sharded_update = jax.jit(jax.shard_map(functools.partial(update_fn, axis_name="d"), mesh=mesh,
+                                           in_specs=(specs,), out_specs=(specs, P())))
+    one = init_fn(jax.random.PRNGKey(0))
+    two = jax.device_put(one, jax.tree.map(lambda s: NamedSharding(mesh, s), specs,
+                                           is_leaf=lambda x: isinstance(x, P)))
+    for _ in range(3):
+        one, metrics_one = update_fn(one)
+        two, metrics_two = sharded_update(two)
+    def diff(a, b):
+        return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    print(json.dumps({
+        "devices": jax.device_count(),
+        "params": diff(one.params, two.params),
+        "normalizer": diff((one.normalizer.mean, one.normalizer.std),
+                           (two.normalizer.mean, two.normalizer.std)),
+        "count": [int(one.normalizer.count), int(two.normalizer.count)],
+        "env_steps": [int(one.env_steps), int(two.env_steps)],
+        "metrics": {k: [float(metrics_one[k]), float(metrics_two[k])] for k in metrics_one},
+    }))
+    """
+)
+
+
+def test_data_parallel_two_devices_match_one():
+    # Two CPU devices; XLA's backend optimizations off, which halves the compile time of this check.
+    flags = "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    result = subprocess.run(
+        [sys.executable, "-c", _DATA_PARALLEL_SCRIPT, tests_dir],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["devices"] == 2
+    assert report["params"] < 1e-5 and report["normalizer"] < 1e-5, report
+    assert report["count"][0] == report["count"][1] == 3 * 128
+    assert report["env_steps"][0] == report["env_steps"][1] == 3 * 128
+    # Gradient norms too: Adam and the clip would hide a gradient summed (not averaged) over devices.
+    for key, (one, two) in report["metrics"].items():
+        np.testing.assert_allclose(two, one, rtol=1e-4, atol=1e-5, err_msg=key)

@@ -1,0 +1,401 @@
+"""Tests of mjx_gait.reference: built-in reference, retiming, file import/export, forward kinematics."""
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_gait import reference as R
+from mjx_gait._assets import asset_path
+
+SOURCE_CSV = Path(__file__).resolve().parents[2] / "shared/data/normative/myosuite_sample_gait_cycle.csv"
+PHASES = np.arange(1000) / 1000
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return R.load_reference()
+
+
+@pytest.fixture(scope="module")
+def ref_full():
+    return R.load_reference(num_harmonics=20)
+
+
+@pytest.fixture(scope="module")
+def stored():
+    return json.loads(asset_path("reference_gait.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def model():
+    myo_sim = pytest.importorskip("myo_sim")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+        return myo_sim.load_spec("myolegs26").compile()
+
+
+def deg(x):
+    return np.degrees(np.asarray(x))
+
+
+def test_builtin_metadata(ref, stored):
+    assert ref.joint_names == R.REFERENCE_JOINTS
+    assert ref.num_harmonics == stored["default_num_harmonics"] == 8
+    assert ref.coeffs.shape == (10, 17) and ref.pelvis_coeffs.shape == (4, 17)
+    # Speed 1.24 m/s (the source's mean pelvis velocity); stride 1.0-1.25 s; both written in the JSON.
+    assert float(ref.speed) == pytest.approx(stored["speed_m_per_s"]) == pytest.approx(1.242, abs=1e-3)
+    assert 1.0 < float(ref.period) < 1.25
+    assert float(ref.stride_length) == pytest.approx(stored["stride_length_m"])
+    for key in ("source", "derivation", "convention", "events", "fit_rms_deg"):
+        assert stored[key]
+    assert stored["source"]["license"] == "Apache-2.0"
+
+
+@pytest.mark.parametrize("fixture", ["ref", "ref_full"])
+def test_periodic(fixture, request):
+    r = request.getfixturevalue(fixture)
+    ends = jnp.asarray([0.0, 1.0])
+    for f in (r.qpos, r.qvel, r.pelvis_euler, r.pelvis_forward_velocity):
+        v = np.asarray(f(ends))
+        np.testing.assert_allclose(v[0], v[1], atol=1e-4)
+
+
+def test_qvel_is_time_derivative_of_qpos(ref):
+    # Central differences over +-1 ms: truncation ~ q''' dt^2 / 6 < 1e-3 rad/s for these smooth curves.
+    dt = 1e-3
+    dphase = dt / float(ref.period)
+    fd = (np.asarray(ref.qpos(PHASES + dphase)) - np.asarray(ref.qpos(PHASES - dphase))) / (2 * dt)
+    np.testing.assert_allclose(np.asarray(ref.qvel(PHASES)), fd, atol=3e-3)
+    fd_e = (np.asarray(ref.pelvis_euler(PHASES + dphase)) - np.asarray(ref.pelvis_euler(PHASES - dphase))) / (
+        2 * dt
+    )
+    np.testing.assert_allclose(np.asarray(ref.pelvis_euler_rate(PHASES)), fd_e, atol=3e-3)
+
+
+def test_speed_scale_and_retiming(ref):
+    fast = ref.at_speed()  # default target 1.25 m/s
+    assert float(fast.speed) == pytest.approx(R.DEFAULT_TARGET_SPEED, rel=1e-6)
+    mean_v = float(jnp.mean(fast.pelvis_forward_velocity(jnp.asarray(PHASES))))
+    assert mean_v == pytest.approx(1.25, rel=1e-5)
+    # Stride length kept: the period shrinks by rho, the joint velocities grow by rho.
+    rho = float(ref.speed_scale(1.25))
+    assert rho == pytest.approx(1.25 / float(ref.speed))
+    assert float(fast.period) == pytest.approx(float(ref.period) / rho, rel=1e-6)
+    assert float(fast.stride_length) == pytest.approx(float(ref.stride_length), rel=1e-6)
+    np.testing.assert_allclose(np.asarray(fast.qpos(PHASES)), np.asarray(ref.qpos(PHASES)), atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(fast.qvel(PHASES)), rho * np.asarray(ref.qvel(PHASES)), rtol=1e-5, atol=1e-5
+    )
+    # The forward displacement integrates the velocity to one stride length.
+    assert float(fast.pelvis_forward_displacement(1.0)) == pytest.approx(float(fast.stride_length), rel=1e-5)
+
+
+def test_jit_and_vmap_over_phase_and_speed(ref):
+    phases = jnp.linspace(0.0, 0.99, 7)
+    np.testing.assert_allclose(jax.jit(lambda r, p: r.qpos(p))(ref, phases), ref.qpos(phases), atol=1e-6)
+    speeds = jnp.asarray([1.0, 1.25, 1.5])
+    periods = jax.vmap(lambda v: ref.at_speed(v).period)(speeds)
+    np.testing.assert_allclose(periods, float(ref.stride_length) / np.asarray(speeds), rtol=1e-5)
+    qvel = jax.jit(jax.vmap(lambda v: ref.at_speed(v).qvel(phases)))(speeds)
+    np.testing.assert_allclose(qvel[1], ref.at_speed(1.25).qvel(phases), rtol=1e-4, atol=1e-4)
+    quat = jax.jit(ref.pelvis_quat)(phases)
+    np.testing.assert_allclose(jnp.linalg.norm(quat, axis=-1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("fixture", ["ref", "ref_full"])
+def test_within_model_joint_ranges(fixture, request, model):
+    r = request.getfixturevalue(fixture)
+    q = np.asarray(r.qpos(PHASES))
+    for i, name in enumerate(r.joint_names):
+        lo, hi = model.joint(name).range
+        assert lo <= q[:, i].min() and q[:, i].max() <= hi, (name, q[:, i].min(), q[:, i].max(), (lo, hi))
+
+
+def test_sagittal_pattern(ref, stored):
+    q = deg(ref.qpos(PHASES))
+    knee_r, knee_l = q[:, ref.index("knee_angle_r")], q[:, ref.index("knee_angle_l")]
+    # Knee flexion is negative in the model and peaks at 55-70 deg in swing (after right toe-off at ~0.63).
+    assert knee_r.max() <= 0.0 and knee_l.max() <= 0.0
+    assert 55.0 < -knee_r.min() < 70.0 and 55.0 < -knee_l.min() < 70.0
+    assert stored["events"]["right_toe_off"] < PHASES[np.argmin(knee_r)] < 0.9
+    # Hip flexed about 30 deg at heel strike (phase 0), extended in late stance; ankle plantarflexed at
+    # push-off.
+    assert 20.0 < q[0, ref.index("hip_flexion_r")] < 35.0
+    assert q[:, ref.index("hip_flexion_r")].min() < -10.0
+    assert q[:, ref.index("ankle_angle_r")].min() < -15.0
+    # The left leg repeats the right about half a cycle later.
+    shifts = np.arange(1000)
+    score = [np.dot(knee_r, np.roll(knee_l, -s)) for s in shifts]
+    assert abs(shifts[int(np.argmax(score))] / 1000 - 0.5) < 0.05
+    assert 0.45 < stored["events"]["left_heel_strike"] < 0.55
+
+
+def test_fit_reproduces_source_samples(ref, ref_full, stored):
+    phase = np.asarray(stored["samples"]["phase"])
+    assert len(phase) >= 40
+    for r, key in ((ref_full, "20"), (ref, "8")):
+        fit = np.asarray(r.qpos(jnp.asarray(phase)))
+        for i, name in enumerate(r.joint_names):
+            rms = deg(np.sqrt(np.mean((fit[:, i] - np.asarray(stored["samples"]["joints"][name])) ** 2)))
+            stated = stored["fit_rms_deg_by_harmonics"][key][name]
+            # A subsample of the rows: its RMS estimates the stated one.
+            assert rms < 1.5 * stated + 0.1, (name, key, rms, stated)
+    # The stored 20-harmonic fit meets the 0.5 deg target; the default keeps the ankles within about 1.1 deg.
+    assert max(stored["fit_rms_deg"].values()) < 0.5
+    assert max(stored["fit_rms_deg_by_harmonics"]["8"].values()) < 1.2
+
+
+@pytest.mark.skipif(not SOURCE_CSV.exists(), reason="source data (../shared) not present")
+def test_fit_reproduces_source_csv(ref_full, stored):
+    table = np.genfromtxt(SOURCE_CSV, delimiter=",", names=True)
+    n = len(table)
+    assert stored["source_alignment"]["rows"] == n
+    phase = (np.arange(n) - stored["source_alignment"]["row_of_phase_zero"]) / n
+    columns = {"knee_angle_r": "osl_knee_angle_r", "ankle_angle_r": "osl_ankle_angle_r"}
+    fit = np.asarray(ref_full.qpos(jnp.asarray(phase % 1.0)))
+    for i, name in enumerate(ref_full.joint_names):
+        src = table[columns.get(name, name)] * R.ANATOMICAL_SIGNS.get(name, 1.0)
+        rms = deg(np.sqrt(np.mean((fit[:, i] - src) ** 2)))
+        assert rms <= stored["fit_rms_vs_unclosed_source_deg"]["20"][name] + 1e-3
+
+
+def test_shift_and_symmetry(ref):
+    shifted = ref.shifted(0.25)
+    p = jnp.asarray(PHASES[::10])
+    np.testing.assert_allclose(shifted.qpos(p), ref.qpos(p + 0.25), atol=1e-5)
+    np.testing.assert_allclose(
+        shifted.pelvis_forward_velocity(p), ref.pelvis_forward_velocity(p + 0.25), atol=1e-5
+    )
+    sym = ref.symmetrized()
+    q = np.asarray(sym.qpos(p))
+    q_half = np.asarray(sym.qpos(p + 0.5))
+    for j in ("hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle"):
+        np.testing.assert_allclose(q[:, sym.index(f"{j}_l")], q_half[:, sym.index(f"{j}_r")], atol=1e-5)
+    e, e_half = np.asarray(sym.pelvis_euler(p)), np.asarray(sym.pelvis_euler(p + 0.5))
+    np.testing.assert_allclose(e[:, 1], e_half[:, 1], atol=1e-6)  # pitch repeats each step
+    np.testing.assert_allclose(e[:, [0, 2]], -e_half[:, [0, 2]], atol=1e-6)  # roll and yaw alternate
+    assert float(sym.speed) == pytest.approx(float(ref.speed))
+
+
+def independent_fk(model, ref, phase):
+    """Feet/toes positions relative to the root, by joint name, with the equality polynomials written out."""
+    data = mujoco.MjData(model)
+    qpos = model.qpos0.copy()
+    for name, value in zip(ref.joint_names, np.asarray(ref.qpos(phase), dtype=np.float64), strict=True):
+        qpos[model.joint(name).qposadr[0]] = value
+    qpos[3:7] = np.asarray(ref.pelvis_quat(phase), dtype=np.float64)  # root is joint 0 in myolegs26
+    qpos[3:7] /= np.linalg.norm(qpos[3:7])
+    for e in range(model.neq):
+        if model.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+            a, b = model.jnt_qposadr[model.eq_obj1id[e]], model.jnt_qposadr[model.eq_obj2id[e]]
+            x = qpos[b] - model.qpos0[b]
+            qpos[a] = model.qpos0[a] + np.polyval(model.eq_data[e][4::-1], x)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    return np.stack([data.body(b).xpos - data.body("Full Body").xpos for b in R.END_EFFECTOR_BODIES]), data
+
+
+def test_end_effectors_match_mujoco(model, ref):
+    phases = np.asarray([0.0, 0.13, 0.37, 0.5, 0.71, 0.9])
+    rel = R.end_effector_positions(model, ref, phases, frame="pelvis")
+    world = R.end_effector_positions(model, ref, phases, frame="world")
+    assert rel.shape == world.shape == (6, 4, 3)
+    qpos = R.model_qpos(model, ref, phases)
+    for i, p in enumerate(phases):
+        expected, _ = independent_fk(model, ref, p)
+        np.testing.assert_allclose(rel[i], expected, atol=1e-5)
+        np.testing.assert_allclose(world[i] - qpos[i, :3], expected, atol=1e-5)
+    # World frame: pelvis forward displacement since phase 0, no lateral offset; feet below the pelvis.
+    np.testing.assert_allclose(qpos[:, 0], np.asarray(ref.pelvis_forward_displacement(phases)), atol=1e-5)
+    np.testing.assert_allclose(qpos[:, 1], 0.0)
+    # The heel rises about 25 cm in swing; some heel or toes origin is always within a few cm of the floor
+    # (the origins lie 1-3 cm above the sole), with the pelvis about 0.9 m above.
+    assert np.all(world[..., 2] < 0.3) and np.all(world[..., 2].min(axis=1) < 0.06)
+    assert np.all((0.85 < qpos[:, 2]) & (qpos[:, 2] < 1.05))
+    # The right heel leads at right heel strike, the left one half a cycle on.
+    assert world[0, 0, 0] > world[0, 2, 0] and world[3, 2, 0] > world[3, 0, 0]
+
+
+def test_pelvis_orientation_semantics(model, ref):
+    # In the reference frame (x forward, y left, z up), R = Rz(yaw) Ry(pitch) Rx(roll) maps the neutral pelvis
+    # axes: anterior -> (cos p cos y, cos p sin y, -sin p), left -> z component sin r cos p. The myolegs26
+    # pelvis body keeps OpenSim axes: local x anterior, y up, z right.
+    phases = np.asarray([0.1, 0.35, 0.6, 0.85])
+    qpos = R.model_qpos(model, ref, phases)
+    euler = np.asarray(ref.pelvis_euler(phases), dtype=np.float64)
+    data = mujoco.MjData(model)
+    for q, (roll, pitch, yaw) in zip(qpos, euler, strict=True):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        axes = data.body("pelvis").xmat.reshape(3, 3)
+        anterior, left = axes[:, 0], -axes[:, 2]
+        assert math.atan2(anterior[1], anterior[0]) == pytest.approx(yaw, abs=1e-6)
+        assert math.asin(-anterior[2]) == pytest.approx(pitch, abs=1e-6)
+        assert left[2] == pytest.approx(math.sin(roll) * math.cos(pitch), abs=1e-6)
+    # Forward tilt of a few degrees on average; yaw zero-mean (the reference walks along its mean heading).
+    e = deg(ref.pelvis_euler(PHASES))
+    assert 0.0 < e[:, 1].mean() < 6.0 and abs(e[:, 2].mean()) < 1e-3
+
+
+def test_lowest_foot_point_on_floor(model, ref):
+    phases = np.asarray([0.05, 0.3, 0.6])
+    qpos = R.model_qpos(model, ref, phases, floor_height=0.0)
+    data = mujoco.MjData(model)
+    feet = {model.body(b).id for b in R.END_EFFECTOR_BODIES}
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        low = np.inf
+        for g in range(model.ngeom):
+            if model.geom_bodyid[g] not in feet or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+                continue
+            assert model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH  # the raw myo_sim feet are meshes
+            m = model.geom_dataid[g]
+            verts = model.mesh_vert[model.mesh_vertadr[m] : model.mesh_vertadr[m] + model.mesh_vertnum[m]]
+            world = data.geom_xpos[g] + verts @ data.geom_xmat[g].reshape(3, 3).T
+            low = min(low, world[:, 2].min())
+        assert low == pytest.approx(0.0, abs=1e-9)
+
+
+def test_model_qvel(model, ref):
+    phases = np.asarray([0.2, 0.8])
+    qvel = R.model_qvel(model, ref, phases)
+    assert qvel.shape == (2, model.nv)
+    for name in ("knee_angle_r", "hip_flexion_l"):
+        np.testing.assert_allclose(
+            qvel[:, model.joint(name).dofadr[0]], np.asarray(ref.qvel(phases))[:, ref.index(name)], rtol=1e-5
+        )
+    np.testing.assert_allclose(qvel[:, 0], np.asarray(ref.pelvis_forward_velocity(phases)), rtol=1e-3)
+    # Coupled knee translation: finite differences of model_qpos over time.
+    h = 1e-4
+    qa, qb = R.model_qpos(model, ref, phases + h), R.model_qpos(model, ref, phases - h)
+    j = model.joint("knee_r_translation2")
+    fd = (qa[:, j.qposadr[0]] - qb[:, j.qposadr[0]]) / (2 * h * float(ref.period))
+    np.testing.assert_allclose(qvel[:, j.dofadr[0]], fd, rtol=1e-3, atol=1e-6)
+
+
+def test_reference_table_lookup(model, ref):
+    table = R.make_reference_table(model, ref, num_phases=50)
+    assert table.qpos.shape == (51, model.nq) and table.ee_pelvis.shape == (51, 4, 3)
+    lookup = jax.jit(lambda t, p: (t.qpos_at(p), t.qvel_at(p), t.ee_at(p), t.ee_at(p, "world")))
+    phases = jnp.asarray([0.0, 0.2, 0.31, 0.999])
+    qpos, qvel, ee, ee_world = lookup(table, phases)
+    assert qpos.shape == (4, model.nq) and qvel.shape == (4, model.nv) and ee.shape == (4, 4, 3)
+    np.testing.assert_allclose(np.linalg.norm(qpos[:, 3:7], axis=-1), 1.0, atol=1e-6)
+    # At a node the table is exact; between nodes linear interpolation stays within a few mm.
+    exact = R.end_effector_positions(model, ref, np.asarray(phases), frame="pelvis")
+    np.testing.assert_allclose(ee[:2], exact[:2], atol=1e-5)
+    np.testing.assert_allclose(ee, exact, atol=5e-3)
+    exact_world = R.end_effector_positions(model, ref, np.asarray(phases))
+    np.testing.assert_allclose(ee_world, exact_world, atol=5e-3)
+
+
+def write_csv(path, ref, *, degrees=False, cycles=2, rows_per_cycle=60, extra=True):
+    t = np.arange(cycles * rows_per_cycle + 1) / rows_per_cycle * float(ref.period)
+    q = np.asarray(R.fourier_eval(np.asarray(ref.coeffs, dtype=np.float64), t / float(ref.period), np))
+    scale = 180 / np.pi if degrees else 1.0
+    header = ["time", *ref.joint_names] + (["mtp_angle_r"] if extra else [])
+    with open(path, "w") as f:
+        f.write(",".join(header) + "\n")
+        for i, ti in enumerate(t):
+            row = [ti, *(q[i] * scale)] + ([0.0] if extra else [])
+            f.write(",".join(f"{v:.12g}" for v in row) + "\n")
+
+
+@pytest.mark.parametrize("in_degrees", [True, False])
+def test_mot_round_trip(tmp_path, ref, in_degrees):
+    path = tmp_path / "gait.mot"
+    R.write_mot(ref, path, in_degrees=in_degrees, num_cycles=2)
+    header = path.read_text().split("endheader")[0]
+    assert f"inDegrees={'yes' if in_degrees else 'no'}" in header
+    back = R.import_reference(path, num_cycles=2, num_harmonics=ref.num_harmonics)
+    assert back.joint_names == ref.joint_names
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-6)
+    np.testing.assert_allclose(back.pelvis_coeffs, ref.pelvis_coeffs, atol=1e-6)
+    assert back.period == pytest.approx(float(ref.period), abs=1e-9)
+    # load_reference dispatches on the suffix.
+    again = R.load_reference(path, num_cycles=2)
+    np.testing.assert_allclose(again.coeffs, ref.coeffs, atol=1e-6)
+
+
+def test_mot_anatomical_convention(tmp_path, ref):
+    path = tmp_path / "opensim.mot"
+    R.write_mot(ref, path, convention="anatomical")
+    text = path.read_text().split("endheader")[1].split("\n")
+    knee = text[1].split("\t").index("knee_angle_r")
+    assert max(float(r.split("\t")[knee]) for r in text[2:] if r) > 55.0  # flexion positive, degrees
+    with pytest.raises(ValueError, match="convention='anatomical'"):
+        R.import_reference(path)
+    back = R.import_reference(path, convention="anatomical")
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-6)
+
+
+def test_opensim_sto_paths_and_cycle(tmp_path, ref):
+    # OpenSim 4 state files name coordinates by path; a cycle inside a longer file is selected by time.
+    path = tmp_path / "states.sto"
+    R.write_mot(ref, path, num_cycles=3, in_degrees=False)
+    text = path.read_text().replace("\thip_flexion_r\t", "\t/jointset/hip_r/hip_flexion_r/value\t")
+    path.write_text(text)
+    t = float(ref.period)
+    back = R.import_reference(path, cycle=(t, 2 * t))
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-6)
+    assert back.period == pytest.approx(t)
+
+
+@pytest.mark.parametrize("degrees", [False, True])
+def test_csv_import(tmp_path, ref, degrees):
+    path = tmp_path / "gait.csv"
+    write_csv(path, ref, degrees=degrees)
+    back = R.import_reference(path, degrees=degrees, num_cycles=2, speed=1.3)
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-6)
+    assert back.period == pytest.approx(float(ref.period))
+    assert float(back.speed) == 1.3
+    np.testing.assert_allclose(back.pelvis_coeffs[:3], 0.0)  # no pelvis columns: orientation zero
+    with pytest.raises(ValueError, match="speed="):
+        R.import_reference(path, degrees=degrees, num_cycles=2)
+
+
+def test_missing_joints_are_named(tmp_path, ref):
+    path = tmp_path / "partial.csv"
+    write_csv(path, ref, extra=False)
+    lines = path.read_text().splitlines()
+    drop = [lines[0].split(",").index(n) for n in ("knee_angle_l", "ankle_angle_r")]
+    kept = [",".join(v for k, v in enumerate(line.split(",")) if k not in drop) for line in lines]
+    path.write_text("\n".join(kept) + "\n")
+    with pytest.raises(ValueError, match="knee_angle_l") as err:
+        R.import_reference(path, speed=1.25)
+    message = str(err.value)
+    assert (
+        "ankle_angle_r" in message.split("Allowed")[0] and "hip_flexion_r" not in message.split("Allowed")[0]
+    )
+    assert all(n in message.split("Allowed")[1] for n in R.REFERENCE_JOINTS)
+    # joint_map renames file columns onto model joints.
+    path.write_text(path.read_text().replace("hip_flexion_r", "RHipFlex"))
+    with pytest.raises(ValueError) as err:
+        R.import_reference(path, speed=1.25)
+    assert "hip_flexion_r" in str(err.value).split("Allowed")[0]
+    with pytest.raises(ValueError) as err:
+        R.import_reference(path, speed=1.25, joint_map={"RHipFlex": "hip_flexion_r"})
+    assert "hip_flexion_r" not in str(err.value).split("Allowed")[0]
+
+
+def test_save_and_load_json(tmp_path, ref):
+    path = tmp_path / "mine.json"
+    R.save_reference(ref.at_speed(1.1), path, name="test")
+    back = R.load_reference(path)
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-9)
+    assert float(back.speed) == pytest.approx(1.1) and float(back.stride_length) == pytest.approx(
+        float(ref.stride_length)
+    )
+
+
+def test_facing_quat(model):
+    np.testing.assert_allclose(R.facing_quat(model), R.MYOLEGS26_FACING_QUAT, atol=1e-9)
+    assert math.isclose(float(np.linalg.norm(R.MYOLEGS26_FACING_QUAT)), 1.0)
