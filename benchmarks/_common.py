@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
+# Fields added to every record of this process (benchmarks.all tags its lines with one suite id).
+RUN_CONTEXT: dict = {}
 DEFAULT_BATCH_SIZES = {"cpu": (1, 16), "gpu": (1, 256, 1024, 4096, 8192, 16384, 32768)}
 
 
@@ -33,20 +35,36 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, steps: int, steps_h
     parser.add_argument(
         "--batch-sizes",
         default=None,
-        help="comma-separated batch sizes, ascending (default: CPU %s, GPU %s)"
-        % (",".join(map(str, DEFAULT_BATCH_SIZES["cpu"])), ",".join(map(str, DEFAULT_BATCH_SIZES["gpu"]))),
+        help="comma-separated batch sizes, ascending (default: CPU {}, GPU {})".format(
+            *(",".join(map(str, DEFAULT_BATCH_SIZES[p])) for p in ("cpu", "gpu"))
+        ),
     )
-    parser.add_argument("--impl", choices=("jax", "warp"), default="jax",
-                        help="MJX implementation (warp falls back to jax without warp-lang)")
+    parser.add_argument(
+        "--impl",
+        choices=("jax", "warp"),
+        default="jax",
+        help="MJX implementation (warp falls back to jax without warp-lang)",
+    )
     parser.add_argument("--steps", type=int, default=steps, help=steps_help)
     parser.add_argument("--warmup", type=int, default=2, help="untimed calls after the first one")
-    parser.add_argument("--out", default=None,
-                        help="append JSON lines here (default benchmarks/results/<device>_<date>.jsonl; '-': none)")
-    parser.add_argument("--max-seconds", type=float, default=math.inf,
-                        help="time budget of this benchmark: stop growing batch sizes when the next one is "
-                             "predicted to overrun it")
-    parser.add_argument("--max-call-seconds", type=float, default=math.inf,
-                        help="stop growing batch sizes once one timed call takes longer than this")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="append JSON lines here ('-': none); default benchmarks/results/<device>_<date>.jsonl",
+    )
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=math.inf,
+        help="time budget of this benchmark: stop growing batch sizes when the next one is "
+        "predicted to overrun it",
+    )
+    parser.add_argument(
+        "--max-call-seconds",
+        type=float,
+        default=math.inf,
+        help="stop growing batch sizes once one timed call takes longer than this",
+    )
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -138,6 +156,7 @@ def emit(record: dict, out: str | None) -> dict:
     """Print `record` (with device and versions) as one JSON line and append it to `out`."""
     full = {
         "time_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        **RUN_CONTEXT,
         **record,
         **environment(),
     }
@@ -197,8 +216,10 @@ class Budget:
             return f"one call took {per_call_s:.2f} s at batch {batch} (> --max-call-seconds)"
         predicted = compile_s + run_s * max(next_batch / batch, 1.0)
         if self.elapsed + predicted > self.max_seconds:
-            return (f"batch {next_batch} predicted to take {predicted:.0f} s, "
-                    f"{self.max_seconds - self.elapsed:.0f} s of budget left")
+            return (
+                f"batch {next_batch} predicted to take {predicted:.0f} s, "
+                f"{self.max_seconds - self.elapsed:.0f} s of budget left"
+            )
         return None
 
 
@@ -294,7 +315,7 @@ def batched_data(sys, starts: StartStates, batch: int):
 
 
 def random_controls(mj_model, key, num: int, batch: int, dtype) -> list:
-    """`num` device arrays `[batch, nu]`, uniform in each actuator's ctrlrange (muscles [0, 1], exo [-1, 0])."""
+    """`num` device arrays `[batch, nu]`, uniform in each ctrlrange (muscles [0, 1], exo [-1, 0])."""
     import jax
 
     lo, hi = (np.asarray(x) for x in np.asarray(mj_model.actuator_ctrlrange).T)

@@ -10,12 +10,10 @@ reset as early in training. Physics steps/s = control steps/s x n_substeps.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from collections.abc import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from benchmarks import _common
@@ -23,24 +21,35 @@ from mjx_gait import env as env_lib
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.env_step", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.env_step", description=__doc__.splitlines()[0]
+    )
     _common.add_common_arguments(parser, steps=10, steps_help="control steps timed per configuration")
     add_arguments(parser)
     return parser
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--episode-length", type=int, default=None,
-                        help="control steps before truncation (default: the env's, 300)")
-    parser.add_argument("--num-starts", type=int, default=8,
-                        help="envs reset once (one compiled reset), tiled over every batch size")
+    parser.add_argument(
+        "--episode-length",
+        type=int,
+        default=None,
+        help="control steps before truncation (default: the env's, 300)",
+    )
+    parser.add_argument(
+        "--num-starts",
+        type=int,
+        default=8,
+        help="envs reset once (one compiled reset), tiled over every batch size",
+    )
 
 
 def make_start(args: argparse.Namespace):
     """The env, its training wrapper and a wrapped reset state `[num_starts, ...]`."""
     env = env_lib.make_env(exo=True, impl=args.impl)
     wrapped = env_lib.wrap_for_training(env, args.episode_length)
-    keys = jax.random.split(jax.random.key(args.seed), args.num_starts)
+    # Raw uint32 keys: brax's EpisodeWrapper sizes its counters from rng.shape[:-1].
+    keys = jax.random.key_data(jax.random.split(jax.random.key(args.seed), args.num_starts))
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(wrapped.reset)(keys))
     return env, wrapped, state, time.perf_counter() - t0
@@ -88,18 +97,12 @@ def _measure(env, step, start_state, batch: int, args) -> dict:
     keys = jax.random.split(jax.random.key(args.seed + batch), 4)
     actions = [jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0) for k in keys]
     compiled, compile_s = _common.compile_aot(step, state, actions[0])
-    dones = []
-
-    def call(s, i):
-        s = compiled(s, actions[i % len(actions)])
-        dones.append(s.done)  # device arrays; summed after timing
-        return s
-
     t0 = time.perf_counter()
-    state, timing = _common.run_timed(call, state, warmup=args.warmup, steps=math.ceil(args.steps))
+    state, timing = _common.run_timed(
+        lambda s, i: compiled(s, actions[i % len(actions)]), state, warmup=args.warmup, steps=args.steps
+    )
     run_s = time.perf_counter() - t0
     rate = batch * timing["timed_calls"] / timing["timed_s"]
-    done = np.asarray(jnp.stack(dones[-timing["timed_calls"]:]))
     return {
         "status": "ok",
         "dtype": str(state.pipeline_state.qpos.dtype),
@@ -109,7 +112,9 @@ def _measure(env, step, start_state, batch: int, args) -> dict:
         "control_steps_per_s": rate,
         "physics_steps_per_s": rate * env.config.n_substeps,
         "control_steps_per_s_per_env": rate / batch,
-        "episodes_ended_per_control_step": float(done.mean()),
+        # Below the calls made, the envs have been reset on the way (random actions make them fall).
+        "mean_episode_steps_at_end": float(np.asarray(state.info["steps"]).mean()),
+        "calls_made": 1 + args.warmup + args.steps,
         "nan_fraction": float(np.asarray(state.metrics["nan"]).mean()),
     }
 

@@ -32,7 +32,7 @@ MIN_PELVIS_HEIGHT = 0.65  # EnvConfig.min_pelvis_height
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.native", description=__doc__.splitlines()[0])
     parser.add_argument("--processes", type=int, default=os.cpu_count(), help="worker processes (or threads)")
-    parser.add_argument("--steps", type=int, default=500, help="control steps per process (x40 physics steps)")
+    parser.add_argument("--steps", type=int, default=1000, help="control steps per process (x40)")
     parser.add_argument("--max-seconds", type=float, default=10.0, help="stop each process after this long")
     parser.add_argument("--method", choices=("mp", "rollout"), default="mp")
     parser.add_argument("--num-starts", type=int, default=8)
@@ -53,8 +53,16 @@ def _set_start(m: mujoco.MjModel, d: mujoco.MjData, starts: _common.StartStates,
     mujoco.mj_forward(m, d)
 
 
-def _worker(rank: int, options: dict, starts: _common.StartStates, steps: int, max_seconds: float, seed: int,
-            barrier, results) -> None:
+def _worker(
+    rank: int,
+    options: dict,
+    starts: _common.StartStates,
+    steps: int,
+    max_seconds: float,
+    seed: int,
+    barrier,
+    results,
+) -> None:
     m = model_lib.build_model(exo=True, **options)
     d = mujoco.MjData(m)
     rng = np.random.default_rng([seed, rank])
@@ -73,16 +81,25 @@ def _worker(rank: int, options: dict, starts: _common.StartStates, steps: int, m
             resets += 1
             _set_start(m, d, starts, rank + resets)
     elapsed = time.perf_counter() - t0
-    results.put({"rank": rank, "control_steps": done, "seconds": elapsed, "resets": resets,
-                 "warnings": int(sum(w.number for w in d.warning))})
+    results.put(
+        {
+            "rank": rank,
+            "control_steps": done,
+            "seconds": elapsed,
+            "resets": resets,
+            "warnings": int(sum(w.number for w in d.warning)),
+        }
+    )
 
 
 def _run_processes(args, options: dict, starts: _common.StartStates) -> list[dict]:
     ctx = mp.get_context("spawn")  # the parent may hold JAX's threads; never fork them
     barrier, results = ctx.Barrier(args.processes), ctx.Queue()
     procs = [
-        ctx.Process(target=_worker, args=(r, options, starts, args.steps, args.max_seconds, args.seed,
-                                          barrier, results))
+        ctx.Process(
+            target=_worker,
+            args=(r, options, starts, args.steps, args.max_seconds, args.seed, barrier, results),
+        )
         for r in range(args.processes)
     ]
     for p in procs:
@@ -116,11 +133,14 @@ def _run_rollout(args, options: dict, starts: _common.StartStates) -> list[dict]
             seconds += time.perf_counter() - t0
             state = states[:, -1]
             done += n
-    return [{"rank": i, "control_steps": done, "seconds": seconds, "resets": 0} for i in range(args.processes)]
+    return [
+        {"rank": i, "control_steps": done, "seconds": seconds, "resets": 0} for i in range(args.processes)
+    ]
 
 
-def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None, options: dict | None = None
-        ) -> dict:
+def run(
+    args: argparse.Namespace, *, starts: _common.StartStates | None = None, options: dict | None = None
+) -> dict:
     """Measure and emit one record; its `physics_steps_per_s` is the total over processes."""
     options = options or {}
     if starts is None:
@@ -130,7 +150,8 @@ def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None, 
     t0 = time.perf_counter()
     workers = (_run_rollout if args.method == "rollout" else _run_processes)(args, options, starts)
     wall = time.perf_counter() - t0
-    steps = np.array([w["control_steps"] for w in workers]) * N_SUBSTEPS
+    control = np.array([w["control_steps"] for w in workers])
+    steps = control * N_SUBSTEPS
     secs = np.array([w["seconds"] for w in workers])
     per_process = steps / secs
     opts = model_lib.ModelOptions(**options)
@@ -146,9 +167,10 @@ def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None, 
         "model_options": {k: v for k, v in dataclasses.asdict(opts).items() if k != "floor_size"},
         "compile_s": 0.0,
         "wall_s_including_startup": round(wall, 3),
-        "control_steps_per_process": steps.tolist(),
+        "control_steps_per_process": control.tolist(),
         "seconds_per_process": secs.round(4).tolist(),
         "resets": int(sum(w["resets"] for w in workers)),
+        "mujoco_warnings": int(sum(w.get("warnings", 0) for w in workers)),
         # Processes run concurrently, so their rates add up.
         "physics_steps_per_s": float(per_process.sum()),
         "physics_steps_per_s_per_process": float(per_process.mean()),

@@ -63,10 +63,11 @@ def parse_variants(text: str) -> list[dict]:
         for item in chunk.split(","):
             name, _, value = item.partition("=")
             name = name.strip()
-            if name not in fields or name == "timestep":
-                raise SystemExit(f"unknown or fixed model option {name!r}; allowed: {sorted(set(fields) - {'timestep'})}")
-            kind = type(getattr(defaults, name))
-            variant[name] = value.strip().lower() in ("1", "true", "yes") if kind is bool else kind(value.strip())
+            allowed = sorted(set(fields) - {"timestep"})  # the timestep is the env's sim_dt
+            if name not in allowed:
+                raise SystemExit(f"unknown or fixed model option {name!r}; allowed: {allowed}")
+            kind, value = type(getattr(defaults, name)), value.strip()
+            variant[name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
         model_lib.ModelOptions(**variant)  # validates
         variants.append(variant)
     return variants
@@ -85,8 +86,12 @@ def make_physics_fn(sys, mode: str, n_substeps: int):
     return control_step
 
 
-def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None,
-        native_steps_per_s: float | None = None) -> list[dict]:
+def run(
+    args: argparse.Namespace,
+    *,
+    starts: _common.StartStates | None = None,
+    native_steps_per_s: float | None = None,
+) -> list[dict]:
     """Measure every (variant, mode, batch size); emits and returns one record each."""
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if not set(modes) <= set(MODES):
@@ -135,12 +140,14 @@ def run(args: argparse.Namespace, *, starts: _common.StartStates | None = None,
 
 def _measure(env, starts, mode: str, batch: int, calls: int, args) -> dict:
     data = _common.batched_data(env.sys, starts, batch)
-    ctrls = _common.random_controls(env.mj_model, jax.random.key(args.seed + batch), 4, batch, data.ctrl.dtype)
+    key = jax.random.key(args.seed + batch)
+    ctrls = _common.random_controls(env.mj_model, key, 4, batch, data.ctrl.dtype)
     fn = jax.jit(make_physics_fn(env.sys, mode, env.config.n_substeps), donate_argnums=0)
     compiled, compile_s = _common.compile_aot(fn, data, ctrls[0])
     t0 = time.perf_counter()
-    data, timing = _common.run_timed(lambda d, i: compiled(d, ctrls[i % len(ctrls)]), data,
-                                     warmup=args.warmup, steps=calls)
+    data, timing = _common.run_timed(
+        lambda d, i: compiled(d, ctrls[i % len(ctrls)]), data, warmup=args.warmup, steps=calls
+    )
     run_s = time.perf_counter() - t0
     steps_per_call = 1 if mode == "step" else env.config.n_substeps
     rate = batch * steps_per_call * calls / timing["timed_s"]

@@ -31,8 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=2, help="training iterations timed")
     parser.add_argument("--warmup", type=int, default=1, help="untimed iterations after the first")
     for name in _OVERRIDES:
-        parser.add_argument("--" + name.replace("_", "-"), type=int, default=None,
-                            help=f"override the preset's {name}")
+        parser.add_argument(
+            "--" + name.replace("_", "-"), type=int, default=None, help=f"override the preset's {name}"
+        )
     parser.add_argument("--out", default=None, help="append JSON lines here ('-': none)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-sizes", default=None, help=argparse.SUPPRESS)  # num_envs is the batch

@@ -220,7 +220,7 @@ class GaitEnv(Env):
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
-        metrics.update({"joint_error": zero, "exo_torque": zero})
+        metrics.update({"joint_error": zero, "exo_torque": zero, "reward": zero})
         return State(data, obs, zero, zero, metrics, {})
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -364,6 +364,7 @@ class GaitEnv(Env):
             forward_speed=data.qvel[0],
             joint_error=joint_err,
             exo_torque=self._exo_torque(data),
+            reward=reward.astype(jnp.float32),  # brax's training loop expects the total here
         )
         return state.replace(
             pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),

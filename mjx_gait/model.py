@@ -98,6 +98,10 @@ class ModelOptions:
     mtp_armature: float = 0.002
     """Armature (kg·m²) of the toe joints: the toes' 3.8e-4 kg·m² under flexor damping is the next
     stiffest mode in float32."""
+    coupled_joint_limits: bool = False
+    """Keep myo-sim's range limits on the 28 slide joints that the joint equalities drive. Off: the
+    polynomials already fix them, the limits contradict the polynomials at the ends of the knee and
+    hip ranges (over-constraining the solver there), and they cost 28 constraint rows per env."""
     foot_friction: float = 1.0
     """Sliding friction of the floor (MuJoCo takes the max over the two geoms)."""
     leg_collisions: bool = False
@@ -196,8 +200,11 @@ def build_spec(*, exo: bool = False, options: ModelOptions | None = None) -> muj
 
     for joint in spec.joints:
         # Slide joints of knee translations and moving path points are driven by equality constraints.
-        if joint.type == mujoco.mjtJoint.mjJNT_SLIDE and "translation" not in joint.name:
-            joint.armature = options.path_point_armature
+        if joint.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            if not options.coupled_joint_limits:
+                joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+            if "translation" not in joint.name:
+                joint.armature = options.path_point_armature
         if joint.name.startswith("mtp_angle"):
             joint.armature = options.mtp_armature
     _add_foot_spheres(spec)

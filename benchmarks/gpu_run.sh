@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# One GPU benchmark pass (under 8 minutes): native MuJoCo on 16 processes, MJX physics and the wrapped env
+# over GPU batch sizes (each line with ratio_to_native), then PPO training (gpu preset, a few iterations).
+# JSON lines are appended to "$OUT/bench.jsonl".
+#
+# Needs the wheels (jax[cuda], mujoco, mujoco-mjx, brax, flax, optax, myo-sim, ...) importable already,
+# e.g. on PYTHONPATH; installs nothing. Run from anywhere:  OUT=/some/dir bash benchmarks/gpu_run.sh
+# Knobs (environment): PYTHON (default python); BENCH_SECONDS (total budget, default 460);
+# NATIVE_PROCESSES (default 16); TRITON_GEMM=1 runs everything with XLA_FLAGS=--xla_gpu_triton_gemm_any=true
+# (what mujoco.mjx's own benchmark sets): run once without and once with, and compare the lines, whose
+# "xla_flags" field tells them apart.
+set -uo pipefail  # no -e: one failing part must not lose the others' lines
+
+cd "$(dirname "$0")/.."
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+OUT="${OUT:-benchmarks/results}"
+mkdir -p "$OUT"
+LOG="$OUT/bench.jsonl"
+PY="${PYTHON:-python}"
+TOTAL="${BENCH_SECONDS:-460}"
+if [[ "${TRITON_GEMM:-0}" != 0 ]]; then
+    export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }--xla_gpu_triton_gemm_any=true"
+fi
+START=$SECONDS
+
+left() { echo $((TOTAL - (SECONDS - START))); }
+
+# Runs "$@" with a wall-clock cap of min($1, what is left) seconds; logs its duration.
+capped() {
+    local want=$1
+    shift
+    local cap
+    cap=$(left)
+    ((want < cap)) && cap=$want
+    if ((cap < 20)); then
+        echo "gpu_run: no time left for: $*" >&2
+        return 0
+    fi
+    echo "gpu_run: [$(left) s left] running (cap ${cap} s): $*" >&2
+    local t0=$SECONDS
+    timeout --signal=INT --kill-after=10 "$cap" "$@"
+    echo "gpu_run: exit $? after $((SECONDS - t0)) s" >&2
+}
+
+"$PY" -c 'import jax; print("gpu_run: devices", jax.devices(), "jax", jax.__version__)' >&2
+
+# 1-3. Native (16 processes) + MJX physics (one control step = lax.scan of 40 substeps) + wrapped env.
+# Each new batch size costs ~30 s of XLA compilation on an H100/H200, so the lists are short and the
+# budgets stop the growth; steady state is 3 control steps after 1 warm-up.
+capped 300 "$PY" -m benchmarks.all \
+    --processes "${NATIVE_PROCESSES:-16}" --native-steps 600 \
+    --physics-batch-sizes 1,1024,4096,16384,32768 --modes scan --steps 120 --warmup 1 \
+    --env-batch-sizes 4096,16384 --env-steps 3 \
+    --physics-max-seconds 150 --env-max-seconds 100 --max-call-seconds 5 \
+    --out "$LOG"
+
+# 4. End-to-end PPO, gpu preset (4096 envs x 32 control steps per iteration): init and compile timed
+# apart, then 2 timed iterations after the first.
+capped 150 "$PY" -m benchmarks.train --preset gpu --steps 2 --warmup 0 --out "$LOG"
+
+echo "gpu_run: done in $((SECONDS - START)) s; results in $LOG" >&2

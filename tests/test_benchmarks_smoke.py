@@ -1,0 +1,75 @@
+"""Smoke tests of the benchmark harness that compile no MJX (seconds): flags, budget, JSON lines, native."""
+
+import json
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from benchmarks import _common, native, physics, train
+from mjx_gait import model as model_lib
+
+
+def test_parse_variants_types_and_validation():
+    variants = physics.parse_variants(
+        "default; iterations=1,ls_iterations=4 ;cone=elliptic;leg_collisions=true"
+    )
+    assert variants == [
+        {},
+        {"iterations": 1, "ls_iterations": 4},
+        {"cone": "elliptic"},
+        {"leg_collisions": True},
+    ]
+    with pytest.raises(SystemExit, match="timestep"):
+        physics.parse_variants("timestep=0.001")
+    with pytest.raises(ValueError, match="cone"):
+        physics.parse_variants("cone=round")
+
+
+def test_budget_predicts_linear_growth():
+    budget = _common.Budget(max_seconds=100.0)
+    assert budget.reason_to_stop(1) is None
+    budget.record(batch=4, compile_s=10.0, run_s=5.0, per_call_s=0.1)
+    # Next at 16: 10 s compile + 5 s x (16 / 4) = 30 s, fits in 100 s.
+    assert budget.reason_to_stop(16) is None
+    # Next at 80: 10 + 5 x 20 = 110 s > 100 s.
+    assert "predicted" in budget.reason_to_stop(80)
+    slow = _common.Budget(max_call_seconds=0.05)
+    slow.record(batch=4, compile_s=0.0, run_s=0.0, per_call_s=0.1)
+    assert "--max-call-seconds" in slow.reason_to_stop(8)
+
+
+def test_emit_appends_json_with_device_and_versions(tmp_path):
+    out = tmp_path / "r.jsonl"
+    _common.emit({"benchmark": "x", "batch_size": 2, "rate": np.float32(1.5)}, str(out))
+    _common.emit({"benchmark": "y"}, str(out))
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["benchmark"] for r in lines] == ["x", "y"]
+    assert lines[0]["rate"] == 1.5 and lines[0]["platform"] == "cpu"
+    assert {"jax", "jaxlib", "mujoco", "mujoco_mjx"} <= set(lines[0]["versions"])
+
+
+def test_train_skips_without_ppo(tmp_path, monkeypatch):
+    import mjx_gait
+
+    # `from mjx_gait import ppo` then raises ImportError, as before the trainer existed.
+    monkeypatch.setitem(sys.modules, "mjx_gait.ppo", None)
+    monkeypatch.delattr(mjx_gait, "ppo", raising=False)
+    record = train.run(train.build_parser().parse_args(["--out", str(tmp_path / "t.jsonl")]))
+    assert record["status"] == "skipped" and "not importable" in record["reason"]
+
+
+def test_native_one_process_counts_steps(tmp_path):
+    m = model_lib.build_model(exo=True)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    # qpos0 is a valid (if not standing) start; the harness only needs finite states.
+    starts = _common.StartStates(d.qpos[None].copy(), d.qvel[None].copy(), d.act[None].copy(), np.zeros(1))
+    args = native.build_parser().parse_args(
+        ["--processes", "1", "--steps", "3", "--out", str(tmp_path / "n.jsonl")]
+    )
+    record = native.run(args, starts=starts)
+    # 3 control steps x 40 substeps in one process.
+    assert record["control_steps_per_process"] == [3]
+    assert record["physics_steps_per_s"] > 0

@@ -1,0 +1,260 @@
+"""Checkpoints, exact resume, transfer and the policy loader, on the cheap toy env."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from toy_env import ToyReachEnv
+
+from mjx_gait import checkpoint, ppo, train
+from mjx_gait import config as config_lib
+from mjx_gait.env import EnvConfig
+
+# 4 iterations of 8 envs x 16 steps; episodes of 50 steps, so some end inside every rollout.
+TOY_PPO = dataclasses.replace(ppo.PRESETS["tiny"], num_timesteps=4 * 128)
+TOY_RUN = config_lib.RunConfig(env=EnvConfig(episode_length=50), ppo=TOY_PPO, checkpoint_every=2)
+
+
+def _leaves_equal(a, b) -> bool:
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        np.asarray(x).dtype == np.asarray(y).dtype and np.array_equal(x, y)
+        for x, y in zip(leaves_a, leaves_b, strict=True)
+    )
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same 4-iteration run twice: straight through, and killed after iteration 3 then resumed.
+
+    With a checkpoint every 2 iterations the kill loses iteration 3, which the resume trains again.
+    """
+    root = tmp_path_factory.mktemp("runs")
+    quiet = dict(progress=False, log=lambda _: None)
+    straight = train.train_stage(TOY_RUN, root / "straight", env=ToyReachEnv(exo=False), **quiet)
+
+    def kill_after_3(iteration, metrics):
+        if iteration == 3:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train.train_stage(
+            TOY_RUN, root / "killed", env=ToyReachEnv(exo=False), on_iteration=kill_after_3, **quiet
+        )
+    killed_steps = checkpoint.Checkpointer(root / "killed").all_steps()
+    resumed = train.train_stage(TOY_RUN, root / "killed", resume=True, env=ToyReachEnv(exo=False), **quiet)
+    return straight, resumed, killed_steps
+
+
+def test_round_trip_restores_identical_pytree(tmp_path):
+    env = ToyReachEnv(exo=True)
+    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO)
+    # One update, so Adam's moments, the normalizer and the env state are all non-trivial.
+    state, _ = update_fn(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))))
+    config = config_lib.to_dict(TOY_RUN)
+    saver = checkpoint.Checkpointer(tmp_path, keep=2)
+    saver.save(state, config, {"note": "round trip"})
+    restored = saver.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(1)))
+    assert jax.tree.structure(restored) == jax.tree.structure(state)
+    assert _leaves_equal(restored, state)
+    assert int(restored.iteration) == 1 and int(restored.env_steps) == 128
+    assert saver.read_json("config") == config
+    metadata = saver.read_json("metadata")
+    assert metadata["note"] == "round trip" and metadata["iteration"] == 1
+    saver.close()
+    # The run config survives JSON, nested dataclasses and tuples included.
+    rebuilt = config_lib.run_config_from_dict(json.loads(json.dumps(config)))
+    assert rebuilt == TOY_RUN
+
+
+def test_run_config_json_round_trip_with_per_muscle_alpha():
+    run = dataclasses.replace(
+        TOY_RUN,
+        stage="weakness",
+        env=EnvConfig(alpha={"soleus_r": 0.5, "gastroc_r": 0.7}, episode_length=50),
+        init_checkpoint="/somewhere/checkpoints/10",
+    )
+    assert config_lib.run_config_from_dict(json.loads(json.dumps(config_lib.to_dict(run)))) == run
+    with pytest.raises(ValueError, match=r"unknown RunConfig field\(s\) \['colour'\]"):
+        config_lib.run_config_from_dict({**config_lib.to_dict(run), "colour": "red"})
+
+
+def test_killed_and_resumed_run_equals_uninterrupted_run(runs):
+    straight, resumed, killed_steps = runs
+    # The killed run had saved iteration 2 only (iteration 3 was lost); the resume ran 3 and 4.
+    assert killed_steps == [2]
+    assert resumed.iterations_run == 2 and int(resumed.state.iteration) == 4
+    # Bit-identical: params, Adam state, normalizer, env state (episodes in flight) and RNG.
+    assert _leaves_equal(resumed.state, straight.state)
+    np.testing.assert_equal(resumed.last_metrics, straight.last_metrics)
+    # The log has each iteration once: the lost iteration 3 was dropped and logged again by the resume.
+    rows = checkpoint.read_progress(resumed.run_dir)
+    assert [row["iteration"] for row in rows] == [1, 2, 3, 4]
+    straight_rows = checkpoint.read_progress(straight.run_dir)
+    for key in ("env_steps", "rollout/reward", "loss/value", "env/reward/dist"):
+        assert [r[key] for r in rows] == [r[key] for r in straight_rows], key
+    assert [r["env_steps"] for r in rows] == [128, 256, 384, 512]
+    # Every metric of update_fn is a column, the reward terms and per-agent losses included.
+    assert {"wall_time_s", "steps_per_s", "env/reward/alive", "loss/policy/human", "episode/length"} <= set(
+        rows[0]
+    )
+    metadata = checkpoint.latest_metadata(resumed.run_dir)
+    assert metadata["finished"] is True and metadata["iteration"] == 4 and metadata["env_steps"] == 512
+
+
+def test_resume_rejects_another_config_naming_the_fields(runs, tmp_path):
+    straight, _, _ = runs
+    other = dataclasses.replace(
+        TOY_RUN,
+        ppo=dataclasses.replace(TOY_PPO, learning_rate=1e-3),
+        env=EnvConfig(episode_length=50, target_speed=1.0),
+        checkpoint_every=3,
+    )
+    with pytest.raises(train.RunError) as error:
+        train.train_stage(other, straight.run_dir, resume=True, env=ToyReachEnv(exo=False), progress=False)
+    message = str(error.value)
+    assert "ppo.learning_rate: stored 0.003, requested 0.001" in message
+    assert "env.target_speed: stored 1.25, requested 1.0" in message
+    # Bookkeeping fields may change on a resume.
+    assert "checkpoint_every" not in message
+
+
+def test_existing_run_is_never_overwritten_by_mistake(runs, tmp_path):
+    straight, _, _ = runs
+    with pytest.raises(train.RunError, match=r"already holds a run \(stage baseline, iteration 4/4\)"):
+        train.train_stage(TOY_RUN, straight.run_dir, env=ToyReachEnv(exo=False), progress=False)
+    (tmp_path / "notes.txt").write_text("not a run")
+    with pytest.raises(train.RunError, match="holds no mjx_gait run; refusing"):
+        train.train_stage(TOY_RUN, tmp_path, overwrite=True, env=ToyReachEnv(exo=False), progress=False)
+    assert (tmp_path / "notes.txt").exists()
+    # Resuming a finished run with the same config does nothing.
+    again = train.train_stage(TOY_RUN, straight.run_dir, resume=True, progress=False, log=lambda _: None)
+    assert again.state is None and again.iterations_run == 0
+
+
+def test_load_policy_is_the_deterministic_trained_policy(runs):
+    straight, _, _ = runs
+    env = ToyReachEnv(exo=False)
+    loaded = checkpoint.load_policy(straight.run_dir, env=env)
+    policy_fn, params, normalizer, env_config, ppo_config = loaded
+    assert env_config == TOY_RUN.env and ppo_config == TOY_PPO
+    assert _leaves_equal(params, straight.state.params) and _leaves_equal(
+        normalizer, straight.state.normalizer
+    )
+    obs = straight.state.env_state.obs
+    expected = ppo.make_policy(env, TOY_PPO)(straight.state.params, straight.state.normalizer, obs)
+    action = policy_fn(obs)
+    assert action.shape == (TOY_PPO.num_envs, 3)
+    np.testing.assert_array_equal(action, expected)
+    np.testing.assert_array_equal(policy_fn(obs), action)
+    # A single (unbatched) observation works too.
+    np.testing.assert_allclose(policy_fn(jax.tree.map(lambda x: x[0], obs)), action[0], atol=1e-6)
+    # An env of another layout is refused with the differing shapes.
+    with pytest.raises(
+        checkpoint.CheckpointError, match=r"\['human'\].*stored \(16, 3\), env needs \(16, 4\)"
+    ):
+        checkpoint.load_policy(straight.run_dir, env=_HumanOnlyWithMoreActions())
+
+
+class _HumanOnlyWithMoreActions(ToyReachEnv):
+    def __init__(self):
+        super().__init__(exo=False)
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def agent_actions(self):
+        return {"human": np.arange(4)}
+
+
+def test_transfer_copies_human_critic_normalizer_and_adds_fresh_exo(runs, tmp_path):
+    straight, _, _ = runs
+    exo_run = dataclasses.replace(
+        TOY_RUN,
+        stage="exo",
+        env=EnvConfig(exo=True, alpha=0.5, episode_length=50),
+        ppo=dataclasses.replace(TOY_PPO, num_timesteps=128),
+        init_checkpoint=str(straight.run_dir),
+    )
+    messages = []
+    env = ToyReachEnv(exo=True)
+    result = train.train_stage(exo_run, tmp_path / "exo", env=env, progress=False, log=messages.append)
+    assert any("human, critic" in m and "newly initialized: exo" in m for m in messages), messages
+    # One iteration later the transferred networks moved from their source, so check the start instead:
+    init_fn, _ = ppo.make_ppo(env, exo_run.ppo)
+    fresh = init_fn(jax.random.PRNGKey(exo_run.seed))
+    source = checkpoint.restore_networks(straight.run_dir)
+    started = init_fn(
+        jax.random.PRNGKey(exo_run.seed),
+        params={"human": source.params["human"], "critic": source.params["critic"]},
+        normalizer=source.normalizer,
+    )
+    assert _leaves_equal(started.params["exo"], fresh.params["exo"])
+    assert _leaves_equal(started.params["human"], straight.state.params["human"])
+    assert int(result.state.iteration) == 1 and int(result.state.env_steps) == 128
+    # The normalizer continued from stage 1's statistics (count 4 x 128 samples + 128 new).
+    assert int(result.state.normalizer.count) == 5 * 128
+
+
+class _WiderCritic(ToyReachEnv):
+    """The exo toy env with a 9-D critic observation (one extra feature)."""
+
+    @property
+    def observation_size(self):
+        return {"state": (4,), "critic": (9,)}
+
+    def _obs(self, p):
+        obs = super()._obs(p)
+        return {**obs, "critic": jnp.concatenate([obs["critic"], p[:1]])}
+
+
+def test_transfer_with_another_critic_input_size_is_a_clear_error(runs, tmp_path):
+    straight, _, _ = runs
+    exo_run = dataclasses.replace(
+        TOY_RUN,
+        stage="exo",
+        env=EnvConfig(exo=True, alpha=0.5, episode_length=50),
+        init_checkpoint=str(straight.run_dir),
+    )
+    with pytest.raises(
+        train.RunError, match=r"--init-checkpoint .*'critic'.*shape \(8, 16\), expected \(9, 16\)"
+    ):
+        train.train_stage(
+            exo_run, tmp_path / "exo", env=_WiderCritic(exo=True), progress=False, log=lambda _: None
+        )
+    built_differently = dataclasses.replace(exo_run, ppo=dataclasses.replace(TOY_PPO, activation="relu"))
+    with pytest.raises(train.RunError, match=r"ppo.activation: stored 'tanh', this run 'relu'"):
+        train.train_stage(
+            built_differently,
+            tmp_path / "relu",
+            env=ToyReachEnv(exo=True),
+            progress=False,
+            log=lambda _: None,
+        )
+
+
+def test_resolve_checkpoint(runs, tmp_path):
+    straight, _, _ = runs
+    checkpoints = straight.run_dir / checkpoint.CHECKPOINTS
+    assert checkpoint.resolve_checkpoint(straight.run_dir) == (checkpoints, 4)
+    assert checkpoint.resolve_checkpoint(checkpoints) == (checkpoints, 4)
+    assert checkpoint.resolve_checkpoint(checkpoints / "2") == (checkpoints, 2)
+    with pytest.raises(checkpoint.CheckpointError, match="does not exist"):
+        checkpoint.resolve_checkpoint(tmp_path / "nowhere")
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint in"):
+        checkpoint.resolve_checkpoint(tmp_path)
+    # A save killed midway leaves a temporary folder, which is not a checkpoint.
+    partial = tmp_path / "run" / checkpoint.CHECKPOINTS
+    partial.mkdir(parents=True)
+    (partial / "6.orbax-checkpoint-tmp-1234").mkdir()
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint in"):
+        checkpoint.resolve_checkpoint(tmp_path / "run")

@@ -1,0 +1,165 @@
+"""The training CLI: help, input validation (exit 2, one line naming the bad value), toy-env runs."""
+
+import re
+
+import pytest
+from toy_env import ToyReachEnv
+
+from mjx_gait import checkpoint, train
+
+# The toy preset: 2 iterations of 8 envs x 16 steps.
+FAST = ["--steps", "256", "--no-progress", "--checkpoint-every", "1"]
+
+
+@pytest.fixture
+def toy_env(monkeypatch):
+    """Train on the toy env (same contract as the gait env, compiles in seconds)."""
+    monkeypatch.setattr(train, "build_env", lambda env_config: ToyReachEnv(exo=env_config.exo))
+
+
+def _exit_code(argv, capsys) -> tuple[int, str]:
+    with pytest.raises(SystemExit) as exit_info:
+        train.main(argv)
+    captured = capsys.readouterr()
+    return exit_info.value.code, captured.out + captured.err
+
+
+def test_help_mentions_every_flag(capsys):
+    code, text = _exit_code(["--help"], capsys)
+    assert code == 0
+    flags = {s for action in train.build_parser()._actions for s in action.option_strings}
+    assert {
+        "--stage",
+        "--alpha",
+        "--exo",
+        "--no-exo",
+        "--init-checkpoint",
+        "--study",
+        "--preset",
+        "--steps",
+    } <= flags
+    assert {
+        "--num-envs",
+        "--seed",
+        "--output-dir",
+        "--impl",
+        "--checkpoint-every",
+        "--resume",
+        "--overwrite",
+    } <= flags
+    assert "--episode-length" in flags
+    for flag in flags:
+        assert re.search(rf"(^|[\s,\[]){re.escape(flag)}\b", text), flag
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--alpha", "1.5"], "argument --alpha: 1.5 is outside (0, 1]"),
+        (["--alpha", "0"], "argument --alpha: 0 is outside (0, 1]"),
+        (["--alpha", "strong"], "argument --alpha: 'strong' is not a number"),
+        (["--steps", "-5"], "argument --steps: '-5' must be a positive integer"),
+        (["--steps", "1.5"], "argument --steps: '1.5' must be a positive integer"),
+        (["--num-envs", "0"], "argument --num-envs: '0' must be a positive integer"),
+        (["--seed", "-1"], "argument --seed: '-1' must be >= 0"),
+        (["--checkpoint-every", "0"], "argument --checkpoint-every: '0' must be a positive integer"),
+        (["--stage", "healthy"], "argument --stage: invalid choice: 'healthy'"),
+        (["--preset", "huge"], "argument --preset: invalid choice: 'huge'"),
+        (["--impl", "cuda"], "argument --impl: invalid choice: 'cuda'"),
+        (["--stage", "baseline", "--alpha", "0.5"], "stage 'baseline' trains the healthy model"),
+        (["--exo"], "got alpha=1.0, exo=True"),
+        (["--stage", "weakness"], "needs --init-checkpoint PATH"),
+        (
+            ["--stage", "exo", "--no-exo", "--init-checkpoint", "/no/run"],
+            "stage 'exo' needs exo=True, got exo=False",
+        ),
+        (["--stage", "weakness", "--init-checkpoint", "."], "no checkpoint in"),
+        (["--init-checkpoint", "/no/such/run"], "checkpoint '/no/such/run' does not exist"),
+        (
+            ["--num-envs", "3"],
+            "--num-envs 3: 3 envs x 16 steps = 48 samples do not split into the tiny preset's 4",
+        ),
+        (["--ppo", "learning_rate=-1"], "learning_rate=-1; must be > 0"),
+        (["--ppo", "lerning_rate=1e-4"], "--ppo lerning_rate: no field 'lerning_rate'"),
+        (["--ppo", "gamma"], "argument --ppo: 'gamma' is not FIELD=VALUE"),
+        (["--env", "critic_obs=secret"], "critic_obs must be one of ('state', 'privileged'), got 'secret'"),
+        (["--env", "reward.qpos=-1"], "reward weight qpos must be >= 0, got -1"),
+        (
+            ["--episode-length", "20", "--env", "episode_length=30"],
+            "env.episode_length=30 and ppo.episode_length=20",
+        ),
+        (["--resume", "--overwrite"], "--resume and --overwrite exclude each other"),
+        (["--study", "--alpha", "0.5"], "--study runs every stage itself; it takes no --alpha"),
+        (["--transfer-steps", "100"], "--transfer-steps only applies to --study"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_value(argv, fragment, capsys, tmp_path):
+    code, text = _exit_code([*argv, "--output-dir", str(tmp_path / "run"), "--no-progress"], capsys)
+    assert code == 2
+    assert fragment in text, text
+    assert "Traceback" not in text
+    # One line of error after argparse's usage lines.
+    assert len([line for line in text.splitlines() if "error:" in line]) == 1
+
+
+def test_runs_resumes_and_refuses_to_overwrite(toy_env, capsys, tmp_path):
+    run_dir = tmp_path / "baseline"
+    assert train.main([*FAST, "--output-dir", str(run_dir)]) == 0
+    rows = checkpoint.read_progress(run_dir)
+    assert [row["iteration"] for row in rows] == [1, 2]
+    assert checkpoint.resolve_checkpoint(run_dir) == (run_dir / "checkpoints", 2)
+    capsys.readouterr()
+
+    code, text = _exit_code([*FAST, "--output-dir", str(run_dir)], capsys)
+    assert code == 2 and "already holds a run (stage baseline, iteration 2/2); pass --resume" in text
+
+    code, text = _exit_code(
+        [*FAST, "--output-dir", str(run_dir), "--resume", "--ppo", "num_epochs=3"], capsys
+    )
+    assert code == 2 and "differing fields: ppo.num_epochs: stored 2, requested 3" in text
+
+    # --resume with more steps extends the run; the log continues.
+    assert train.main([*FAST, "--output-dir", str(run_dir), "--resume", "--steps", "384"]) == 0
+    assert [row["iteration"] for row in checkpoint.read_progress(run_dir)] == [1, 2, 3]
+
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "thesis.tex").write_text("keep me")
+    code, text = _exit_code([*FAST, "--output-dir", str(tmp_path / "elsewhere"), "--overwrite"], capsys)
+    assert code == 2 and "holds no mjx_gait run; refusing" in text
+    assert (tmp_path / "elsewhere" / "thesis.tex").exists()
+
+    assert train.main([*FAST, "--output-dir", str(run_dir), "--overwrite"]) == 0
+    assert [row["iteration"] for row in checkpoint.read_progress(run_dir)] == [1, 2]
+
+
+def test_unreadable_init_checkpoint_exits_2(toy_env, capsys, tmp_path):
+    broken = tmp_path / "broken" / "checkpoints" / "5"
+    broken.mkdir(parents=True)
+    (broken / "params").write_text("not a checkpoint")
+    code, text = _exit_code(
+        [*FAST, "--stage", "weakness", "--init-checkpoint", str(broken), "--output-dir", str(tmp_path / "w")],
+        capsys,
+    )
+    assert code == 2 and "could not read checkpoint" in text and str(broken) in text
+
+
+def test_study_runs_every_stage_and_skips_finished_ones_on_rerun(toy_env, capsys, tmp_path):
+    study_dir = tmp_path / "study"
+    argv = ["--study", *FAST, "--transfer-steps", "128", "--output-dir", str(study_dir)]
+    assert train.main(argv) == 0
+    out = capsys.readouterr().out
+    stages = ["baseline", "weakness_0.75", "weakness_0.50", "weakness_0.25", "exo_0.50"]
+    for name in stages:
+        metadata = checkpoint.latest_metadata(study_dir / name)
+        assert metadata["finished"], name
+    assert checkpoint.latest_metadata(study_dir / "baseline")["iteration"] == 2
+    assert checkpoint.latest_metadata(study_dir / "exo_0.50")["iteration"] == 1
+    # Each transfer names its source; the exo stage starts from weakness 0.5 with a fresh exo actor.
+    assert out.count(f"transfer from {study_dir / 'baseline' / 'checkpoints' / '2'}") == 3
+    assert f"transfer from {study_dir / 'weakness_0.50' / 'checkpoints' / '1'}" in out
+    assert "newly initialized: exo" in out
+    assert set(checkpoint.restore_networks(study_dir / "exo_0.50").params) == {"human", "exo", "critic"}
+
+    assert train.main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("already finished") == len(stages)
