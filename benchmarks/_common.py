@@ -48,6 +48,12 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, steps: int, steps_h
     parser.add_argument("--steps", type=int, default=steps, help=steps_help)
     parser.add_argument("--warmup", type=int, default=2, help="untimed calls after the first one")
     parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="timed blocks of --steps; the fastest is reported (use 3 on a shared CPU)",
+    )
+    parser.add_argument(
         "--out",
         default=None,
         help="append JSON lines here ('-': none); default benchmarks/results/<device>_<date>.jsonl",
@@ -236,28 +242,37 @@ def compile_aot(jitted, *args) -> tuple[Callable, float]:
     return compiled, time.perf_counter() - t0
 
 
-def run_timed(call: Callable, carry, *, warmup: int, steps: int) -> tuple[object, dict]:
-    """Run `carry = call(carry, i)` once, `warmup` more times, then `steps` timed times.
-
-    Returns the final carry and {first_call_s, timed_calls, timed_s, per_call_s}.
-    """
+def time_block(call: Callable, carry, *, start: int, steps: int) -> tuple[object, float]:
+    """`steps` chained calls `carry = call(carry, i)`, i = start, ...; one block_until_ready; seconds."""
     import jax
 
     t0 = time.perf_counter()
-    carry = jax.block_until_ready(call(carry, 0))
-    first = time.perf_counter() - t0
-    for i in range(warmup):
-        carry = call(carry, 1 + i)
+    for i in range(start, start + steps):
+        carry = call(carry, i)
     carry = jax.block_until_ready(carry)
-    t0 = time.perf_counter()
-    for i in range(steps):
-        carry = call(carry, 1 + warmup + i)
-    carry = jax.block_until_ready(carry)
-    timed = time.perf_counter() - t0
+    return carry, time.perf_counter() - t0
+
+
+def run_timed(call: Callable, carry, *, warmup: int, steps: int, repeats: int = 1) -> tuple[object, dict]:
+    """Run `carry = call(carry, i)` once, `warmup` more times, then `repeats` timed blocks of `steps` calls.
+
+    Returns the final carry and {first_call_s, timed_calls, timed_s, per_call_s, ...}, where `timed_s`
+    is the fastest block (`block_s` lists all): on a shared machine the minimum is the least disturbed.
+    With `steps=0` it only runs the first call and the warm-up.
+    """
+    carry, first = time_block(call, carry, start=0, steps=1)
+    carry, _ = time_block(call, carry, start=1, steps=warmup)
+    blocks = []
+    for r in range(max(repeats, 1) if steps else 0):
+        carry, seconds = time_block(call, carry, start=1 + warmup + r * steps, steps=steps)
+        blocks.append(seconds)
+    timed = min(blocks) if blocks else 0.0
     return carry, {
         "first_call_s": round(first, 4),
         "warmup_calls": warmup,
         "timed_calls": steps,
+        "repeats": len(blocks),
+        "block_s": [round(b, 6) for b in blocks],
         "timed_s": round(timed, 6),
         "per_call_s": timed / max(steps, 1),
     }

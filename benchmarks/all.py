@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=400, help="physics steps timed per configuration")
     parser.add_argument("--env-steps", type=int, default=10, help="control steps timed per env configuration")
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=1, help="timed blocks; the fastest is reported")
     parser.add_argument("--processes", type=int, default=None, help="native processes (default: all cores)")
     parser.add_argument("--native-steps", type=int, default=1000, help="control steps per native process")
     parser.add_argument("--native-method", choices=("mp", "rollout"), default="mp")
@@ -63,6 +64,7 @@ def run(args: argparse.Namespace) -> None:
         seed=args.seed,
         num_starts=args.num_starts,
         warmup=args.warmup,
+        repeats=args.repeats,
         max_call_seconds=args.max_call_seconds,
     )
     env_args = _namespace(
@@ -78,7 +80,12 @@ def run(args: argparse.Namespace) -> None:
     native_rate = None
     if "native" not in skip:
         nargs = _namespace(
-            native, out=args.out, seed=args.seed, steps=args.native_steps, method=args.native_method
+            native,
+            out=args.out,
+            seed=args.seed,
+            steps=args.native_steps,
+            method=args.native_method,
+            repeats=args.repeats,
         )
         if args.processes:
             nargs.processes = args.processes

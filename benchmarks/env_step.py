@@ -99,7 +99,11 @@ def _measure(env, step, start_state, batch: int, args) -> dict:
     compiled, compile_s = _common.compile_aot(step, state, actions[0])
     t0 = time.perf_counter()
     state, timing = _common.run_timed(
-        lambda s, i: compiled(s, actions[i % len(actions)]), state, warmup=args.warmup, steps=args.steps
+        lambda s, i: compiled(s, actions[i % len(actions)]),
+        state,
+        warmup=args.warmup,
+        steps=args.steps,
+        repeats=args.repeats,
     )
     run_s = time.perf_counter() - t0
     rate = batch * timing["timed_calls"] / timing["timed_s"]

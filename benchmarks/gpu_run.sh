@@ -51,11 +51,11 @@ capped 300 "$PY" -m benchmarks.all \
     --processes "${NATIVE_PROCESSES:-16}" --native-steps 600 \
     --physics-batch-sizes 1,1024,4096,16384,32768 --modes scan --steps 120 --warmup 1 \
     --env-batch-sizes 4096,16384 --env-steps 3 \
-    --physics-max-seconds 150 --env-max-seconds 100 --max-call-seconds 5 \
+    --physics-max-seconds 140 --env-max-seconds 100 --max-call-seconds 5 \
     --out "$LOG"
 
-# 4. End-to-end PPO, gpu preset (4096 envs x 32 control steps per iteration): init and compile timed
-# apart, then 2 timed iterations after the first.
-capped 150 "$PY" -m benchmarks.train --preset gpu --steps 2 --warmup 0 --out "$LOG"
+# 4. End-to-end PPO, gpu preset (4096 envs x 32 control steps per iteration, ~15 s each on one H100/H200):
+# init and compile timed apart, then the first iteration and 1 timed one.
+capped 170 "$PY" -m benchmarks.train --preset gpu --steps 1 --warmup 0 --out "$LOG"
 
 echo "gpu_run: done in $((SECONDS - START)) s; results in $LOG" >&2

@@ -2,7 +2,7 @@
 
 Modes: "step" times one jitted `jax.vmap(mjx.step)`; "scan" times one jitted `lax.scan` of `n_substeps`
 (40) of it with the control held, i.e. the physics of one 30 Hz control step. Envs start at reference
-poses from `env.reset` and get a fresh uniform random excitation in every call. `--variants` rebuilds
+poses from `env.reset`; each call gets one of 4 pre-drawn uniform random excitations. `--variants` rebuilds
 the model with other `ModelOptions` (solver iterations, cone, ...) to record their measured effect.
 
   python -m benchmarks.physics --batch-sizes 1,16 --steps 400
@@ -92,78 +92,145 @@ def run(
     starts: _common.StartStates | None = None,
     native_steps_per_s: float | None = None,
 ) -> list[dict]:
-    """Measure every (variant, mode, batch size); emits and returns one record each."""
+    """Measure every (mode, batch size, variant); emits and returns one record each.
+
+    At each (mode, batch size) every variant is compiled and warmed up first, then the variants are
+    timed in round-robin blocks (`--repeats` rounds, fastest block reported), so a load change on a
+    shared machine hits them alike.
+    """
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if not set(modes) <= set(MODES):
         raise SystemExit(f"--modes must be a subset of {MODES}, got {args.modes!r}")
     sizes = _common.batch_sizes(args.batch_sizes)
     budget = _common.Budget(args.max_seconds, args.max_call_seconds)
-    records = []
+    envs = []
     for variant in parse_variants(args.variants):
         env = env_lib.make_env(exo=True, impl=args.impl, model=model_lib.ModelOptions(**variant))
-        if starts is None:
-            starts = _common.reset_states(env, args.num_starts, args.seed)
-        opts = env.config.model_options
+        opts = dataclasses.asdict(env.config.model_options)
         base = {
             "benchmark": "physics",
             "impl": args.impl,
             "impl_effective": _common.impl_name(env.sys),
             "variant": variant or "default",
-            "model_options": {k: v for k, v in dataclasses.asdict(opts).items() if k != "floor_size"},
+            "model_options": {k: v for k, v in opts.items() if k != "floor_size"},
             "timestep": env.config.sim_dt,
             "n_substeps": env.config.n_substeps,
         }
-        for mode in modes:
-            budget.new_series()
-            per_call = 1 if mode == "step" else env.config.n_substeps
-            calls = max(1, math.ceil(args.steps / per_call))
-            for batch in sizes:
-                record = {**base, "mode": mode, "batch_size": batch, "steps_per_call": per_call}
-                stop = budget.reason_to_stop(batch)
-                if stop:
-                    records.append(_common.emit({**record, "status": "skipped", "reason": stop}, args.out))
-                    break
-                try:
-                    record.update(_measure(env, starts, mode, batch, calls, args))
-                except Exception as exc:  # OOM or a backend failure: record it, try no larger batch
-                    record.update(_common.failure(exc))
-                    records.append(_common.emit(record, args.out))
-                    if record["status"] == "oom":
-                        break
-                    continue
-                budget.record(batch, record["compile_s"], record["run_s"], record["per_call_s"])
-                if native_steps_per_s:
+        envs.append((env, base))
+    if starts is None:
+        starts = _common.reset_states(envs[0][0], args.num_starts, args.seed)
+    records = []
+    for mode in modes:
+        budget.new_series()
+        for batch in sizes:
+            stop = budget.reason_to_stop(batch)
+            if stop:
+                for _, base in envs:
+                    skipped = {**base, "mode": mode, "batch_size": batch, "status": "skipped", "reason": stop}
+                    records.append(_common.emit(skipped, args.out))
+                break
+            results, oom = _measure_variants(envs, starts, mode, batch, args)
+            ok = [r for r in results if r["status"] == "ok"]
+            if ok:
+                budget.record(
+                    batch,
+                    sum(r["compile_s"] for r in ok),
+                    sum(r["run_s"] for r in ok),
+                    max(r["per_call_s"] for r in ok),
+                )
+            for record in results:
+                if native_steps_per_s and record["status"] == "ok":
                     record["ratio_to_native"] = record["physics_steps_per_s"] / native_steps_per_s
                 records.append(_common.emit(record, args.out))
+            if oom:
+                break
     return records
 
 
-def _measure(env, starts, mode: str, batch: int, calls: int, args) -> dict:
+@dataclasses.dataclass
+class _Run:
+    """One variant's compiled physics function and its state between timed blocks."""
+
+    record: dict
+    call: object = None
+    data: object = None
+    blocks: list = dataclasses.field(default_factory=list)
+    next_index: int = 0
+
+
+def _measure_variants(envs, starts, mode: str, batch: int, args) -> tuple[list[dict], bool]:
+    runs, oom = [], False
+    for env, base in envs:
+        run = _Run({**base, "mode": mode, "batch_size": batch})
+        runs.append(run)
+        if oom:
+            run.record.update(status="skipped", reason="an earlier variant ran out of memory")
+            continue
+        try:
+            _prepare(run, env, starts, mode, batch, args)
+        except Exception as exc:  # OOM or a backend failure: record it, try no larger batch
+            run.record.update(_common.failure(exc))
+            oom = run.record["status"] == "oom"
+    live = [r for r in runs if r.call is not None]
+    for _ in range(max(args.repeats, 1)):
+        for run in live:
+            t0 = time.perf_counter()
+            run.data, seconds = _common.time_block(
+                run.call, run.data, start=run.next_index, steps=run.record["timed_calls"]
+            )
+            run.next_index += run.record["timed_calls"]
+            run.blocks.append(seconds)
+            run.record["run_s"] += time.perf_counter() - t0
+    for run in live:
+        _finish(run, batch)
+    return [r.record for r in runs], oom
+
+
+def _prepare(run: _Run, env, starts, mode: str, batch: int, args) -> None:
+    """Compile, run once and warm up one variant."""
+    n_sub = env.config.n_substeps
+    per_call = 1 if mode == "step" else n_sub
+    calls = max(1, math.ceil(args.steps / per_call))
     data = _common.batched_data(env.sys, starts, batch)
     key = jax.random.key(args.seed + batch)
     ctrls = _common.random_controls(env.mj_model, key, 4, batch, data.ctrl.dtype)
-    fn = jax.jit(make_physics_fn(env.sys, mode, env.config.n_substeps), donate_argnums=0)
+    fn = jax.jit(make_physics_fn(env.sys, mode, n_sub), donate_argnums=0)
     compiled, compile_s = _common.compile_aot(fn, data, ctrls[0])
+    call = lambda d, i: compiled(d, ctrls[i % len(ctrls)])  # noqa: E731
     t0 = time.perf_counter()
-    data, timing = _common.run_timed(
-        lambda d, i: compiled(d, ctrls[i % len(ctrls)]), data, warmup=args.warmup, steps=calls
+    data, timing = _common.run_timed(call, data, warmup=args.warmup, steps=0)
+    run.call, run.data, run.next_index = call, data, 1 + args.warmup
+    run.record.update(
+        status="ok",
+        dtype=str(data.qpos.dtype),
+        steps_per_call=per_call,
+        compile_s=round(compile_s, 3),
+        run_s=time.perf_counter() - t0,
+        first_call_s=timing["first_call_s"],
+        warmup_calls=args.warmup,
+        timed_calls=calls,
+        sim_dt=env.config.sim_dt,
     )
-    run_s = time.perf_counter() - t0
-    steps_per_call = 1 if mode == "step" else env.config.n_substeps
-    rate = batch * steps_per_call * calls / timing["timed_s"]
+
+
+def _finish(run: _Run, batch: int) -> None:
+    r, data = run.record, run.data
+    timed = min(run.blocks)
+    rate = batch * r["steps_per_call"] * r["timed_calls"] / timed
     finite = np.asarray(jnp.isfinite(data.qpos).all(axis=-1) & jnp.isfinite(data.qvel).all(axis=-1))
-    return {
-        "status": "ok",
-        "dtype": str(data.qpos.dtype),
-        "compile_s": round(compile_s, 3),
-        "run_s": round(run_s, 3),
-        **timing,
-        "physics_steps_per_s": rate,
-        "physics_steps_per_s_per_env": rate / batch,
-        "realtime_factor_per_env": rate / batch * env.config.sim_dt,
-        "nonfinite_envs": int((~finite).sum()),
-        "final_mean_pelvis_height": float(np.nanmean(np.asarray(data.qpos[:, 2]))),
-    }
+    r.update(
+        run_s=round(r["run_s"], 3),
+        repeats=len(run.blocks),
+        block_s=[round(b, 6) for b in run.blocks],
+        timed_s=round(timed, 6),
+        per_call_s=timed / r["timed_calls"],
+        physics_steps_per_s=rate,
+        physics_steps_per_s_per_env=rate / batch,
+        realtime_factor_per_env=rate / batch * r.pop("sim_dt"),
+        nonfinite_envs=int((~finite).sum()),
+        final_mean_pelvis_height=float(np.nanmean(np.asarray(data.qpos[:, 2]))),
+    )
+    run.data = None  # free the device buffers before the next batch size
 
 
 def main(argv: Sequence[str] | None = None) -> None:

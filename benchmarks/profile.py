@@ -3,8 +3,9 @@
 Each stage of `mjx.step` (the public functions that `mjx.forward` calls, in its order: kinematics ...
 transmission = fwd_position, then sensors, fwd_velocity, fwd_actuation, fwd_acceleration, solve, euler)
 is jitted and vmapped on its own and timed on the same batched data (the output of one `mjx.step`, so
-every field is populated). Isolated stages lose XLA's fusion across stage boundaries and pay one
-dispatch each, so their sum exceeds one `mjx.step`; compare the shares, not the sum. Also timed: the
+every field is populated). Each call pays a dispatch of the whole Data (`dispatch_floor_ms`, an identity
+jit), which is subtracted; isolated stages also lose XLA's fusion across stage boundaries, so their sum
+still exceeds one `mjx.step`: compare the shares, not the sum. Also timed: the
 policy and critic forward at the paper's sizes, one control step of physics (`lax.scan` of 40 steps)
 and the full wrapped env step, whose difference is the observation/reward/reset overhead. Optional:
 compile time vs batch size and vs substeps per scan, and a `jax.profiler` trace.
@@ -71,13 +72,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--trace", default=None, metavar="DIR", help="write a jax.profiler trace here")
     parser.add_argument("--num-starts", type=int, default=8)
     parser.add_argument("--episode-length", type=int, default=None)
+    parser.set_defaults(repeats=3)  # stages are short: take the fastest of 3 blocks
     return parser
 
 
 def _time_fn(fn, arg, args) -> tuple[dict, object]:
     """Compile `fn(arg)` ahead of time and time `args.steps` calls on the same input."""
     compiled, compile_s = _common.compile_aot(fn, arg)
-    _, timing = _common.run_timed(lambda _, i: compiled(arg), None, warmup=args.warmup, steps=args.steps)
+    _, timing = _common.run_timed(
+        lambda _, i: compiled(arg), None, warmup=args.warmup, steps=args.steps, repeats=args.repeats
+    )
     return {"compile_s": round(compile_s, 3), "ms_per_call": 1e3 * timing["per_call_s"]}, compiled
 
 
@@ -168,6 +172,9 @@ def _profile(env, start, starts, stage_fns, scan_fn, batch: int, args) -> dict:
     if "step" in stage_fns:
         stages["step"] = timing
     full = jax.block_until_ready(compiled_step(data))
+    # What any jitted call on this Data costs here (dispatch of its ~250 buffers): subtract it per stage.
+    floor = _time_fn(jax.jit(lambda d: d), full, args)[0]["ms_per_call"]
+    out["dispatch_floor_ms"] = floor
     for name, fn in stage_fns.items():
         if name == "step":
             continue
@@ -179,10 +186,13 @@ def _profile(env, start, starts, stage_fns, scan_fn, batch: int, args) -> dict:
         except Exception as exc:
             stages[name] = _common.failure(exc)
     step_ms = stages.get("step", {}).get("ms_per_call")
+    step_ms = None if step_ms is None or step_ms <= floor else step_ms - floor
     phases = {}
     for name, phase in STAGES:
         ms = stages.get(name, {}).get("ms_per_call")
         if ms is not None:
+            ms = max(ms - floor, 0.0)
+            stages[name]["ms_above_floor"] = ms
             phases[phase] = phases.get(phase, 0.0) + ms
             if step_ms:
                 stages[name]["share_of_step"] = ms / step_ms
@@ -190,14 +200,14 @@ def _profile(env, start, starts, stage_fns, scan_fn, batch: int, args) -> dict:
     out["stages"] = stages
     out["phase_ms"] = phases
     out["phase_share_of_stage_sum"] = {k: v / total for k, v in phases.items()} if total else {}
-    out["stage_sum_over_step"] = total / step_ms if step_ms else None
+    out["stage_sum_over_step"] = total / step_ms if step_ms else None  # both above the floor
 
     control = {}
     scan, compiled_scan = _time_fn(scan_fn, full, args)
     control["physics_scan_ms"] = scan["ms_per_call"]
     control["physics_scan_compile_s"] = scan["compile_s"]
-    if step_ms:
-        control["substeps_x_step_ms"] = n_sub * step_ms
+    if "ms_per_call" in stages.get("step", {}):
+        control["substeps_x_step_ms"] = n_sub * stages["step"]["ms_per_call"]
     if not args.skip_policy:
         nets, policy_step = _policy_fn(env)
         params = nets.init(jax.random.key(args.seed))

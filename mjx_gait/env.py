@@ -386,10 +386,14 @@ class GaitEnv(Env):
 
         def randomize(sys):
             del sys
+            # Batch only the two strength fields (vmap of `with_strength` would broadcast every field).
             batched = jax.vmap(self.with_strength)(alphas)
+            sys_v = self.sys.replace(
+                actuator_gainprm=batched.actuator_gainprm, actuator_biasprm=batched.actuator_biasprm
+            )
             in_axes = jax.tree.map(lambda _: None, self.sys)
             in_axes = in_axes.replace(actuator_gainprm=0, actuator_biasprm=0)
-            return batched, in_axes
+            return sys_v, in_axes
 
         return randomize
 

@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import dataclasses
 import functools
+import importlib
 import json
 import logging
 import math
@@ -57,10 +58,21 @@ Policy = Callable[[Mapping[str, jax.Array]], jax.Array]
 """`policy(obs_dict) -> action [action_size]` for one env; deterministic and jit-traceable."""
 
 
+@dataclasses.dataclass(frozen=True)
+class ConstantPolicy:
+    """The same action [action_size] for every observation. Hashable by value, so equal constant policies
+    share one compiled rollout (see `evaluate`)."""
+
+    action: tuple[float, ...]
+
+    def __call__(self, obs) -> jax.Array:
+        del obs
+        return jnp.asarray(self.action, jnp.float32)
+
+
 def constant_policy(action) -> Policy:
     """A policy that ignores the observation and always returns `action` [action_size]."""
-    action = jnp.asarray(action, jnp.float32)
-    return lambda obs: action
+    return ConstantPolicy(tuple(float(a) for a in np.ravel(action)))
 
 
 def zero_policy(env: GaitEnv) -> Policy:
@@ -117,7 +129,7 @@ def load_checkpoint_policy(path) -> LoadedPolicy:
     """The deterministic policy and stored `EnvConfig` of a checkpoint, via `mjx_gait.checkpoint.load_policy`
     (imported here, so evaluation works without it)."""
     try:
-        from mjx_gait import checkpoint
+        checkpoint = importlib.import_module("mjx_gait.checkpoint")
     except ImportError as err:
         raise RuntimeError(
             f"loading {path} needs mjx_gait.checkpoint, which is not importable: {err}"
@@ -189,8 +201,9 @@ def pool_curves(mean: jax.Array, std: jax.Array, n: jax.Array):
     s = jnp.where(w > 0, std, 0.0)
     total = w.sum(axis=0)
     pooled = (w * m).sum(axis=0) / total
-    var = (w * (s**2 + m**2)).sum(axis=0) / total - pooled**2
-    return pooled, jnp.sqrt(jnp.maximum(var, 0.0))
+    # Two-pass form of E[x^2] - E[x]^2: no cancellation in float32 for large forces with small spread.
+    var = (w * (s**2 + (m - pooled) ** 2)).sum(axis=0) / total
+    return pooled, jnp.sqrt(var)
 
 
 def reduce_traces(
@@ -323,11 +336,56 @@ def make_evaluator(
     return run
 
 
+_COMPILED: dict[tuple, Any] = {}
+_COMPILED_MAX = 4
+
+
+def clear_compiled() -> None:
+    """Forget the compiled rollouts that `evaluate` keeps for reuse."""
+    _COMPILED.clear()
+
+
+def _compile(env: GaitEnv, policy, n_steps, metrics_config, record_frames, args) -> tuple[Any, float, bool]:
+    """(compiled evaluator, compile seconds, whether it came from the in-process cache).
+
+    A GaitEnv is a pure function of its config, so compiled rollouts are kept per (env config, policy,
+    settings, argument shapes): evaluating again with other seeds, or the same config from another entry
+    point, skips tracing and compiling. (The persistent XLA cache cannot do this here: a second trace in
+    one process numbers jax's private functions differently, which changes the cache key.)"""
+    batch_models = len(args) == 2
+    key = (
+        env.config,
+        policy,
+        n_steps,
+        metrics_config,
+        record_frames,
+        batch_models,
+        tuple((a.shape, str(a.dtype)) for a in args),
+    )
+    try:
+        hash(key)
+    except TypeError:  # e.g. a policy object that is not hashable: compile without caching
+        key = None
+    if key is not None and key in _COMPILED:
+        return _COMPILED[key], 0.0, True
+    t0 = time.perf_counter()
+    fn = make_evaluator(env, policy, n_steps, metrics_config, record_frames, batch_models=batch_models)
+    compiled = jax.jit(fn).lower(*args).compile()
+    seconds = time.perf_counter() - t0
+    if key is not None:
+        while len(_COMPILED) >= _COMPILED_MAX:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[key] = compiled
+    return compiled, seconds, False
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalTiming:
-    """Wall-clock cost of one `evaluate` call; env_seconds_per_s excludes compilation."""
+    """Wall-clock cost of one `evaluate` call; env_seconds_per_s excludes compilation (tracing, lowering and
+    XLA compilation: compile_s, 0 when the compiled rollout was reused, compile_cached)."""
 
     compile_s: float
+    compile_cached: bool
     run_s: float
     env_seconds: float
     env_seconds_per_s: float
@@ -438,8 +496,9 @@ def _nan_mean_sd(x: np.ndarray, keep: np.ndarray):
         return np.nanmean(x, axis=0), np.nanstd(x, axis=0)
 
 
-def _condition_result(condition: Condition, per_env: Mapping[str, np.ndarray], curves: PooledCurves):
-    """`figures.ConditionResult` from per-env metrics [B, ...] and curves already pooled over envs."""
+def condition_result(condition: Condition, per_env: Mapping[str, np.ndarray], curves: PooledCurves):
+    """`figures.ConditionResult` from per-env values [B, ...] (`GaitMetrics` fields, valid, speed) and
+    curves already pooled over envs; the same numbers as `figures.summarize_condition` on per-env curves."""
     valid = np.asarray(per_env["valid"], bool)
     stats = {name: _nan_mean_sd(per_env[name], valid) for name in figures.METRIC_FIELDS}
     n_cycles = np.where(valid[:, None], per_env["n_cycles"], 0.0)
@@ -487,7 +546,7 @@ def merge_conditions(evals: Sequence[ConditionEvaluation]) -> ConditionEvaluatio
         ex = figures.pool_mean_std(stack("exo_torque_mean"), stack("exo_torque_std"), exo_n)
         curves = curves.replace(exo_torque_mean=ex[0], exo_torque_std=ex[1], exo_n=exo_n.sum())
     return ConditionEvaluation(
-        result=_condition_result(evals[0].condition, per_env, curves),
+        result=condition_result(evals[0].condition, per_env, curves),
         per_env=per_env,
         curves=curves,
         qpos=next((e.qpos for e in evals if e.qpos is not None), None),
@@ -538,7 +597,11 @@ def evaluate(
     cfg = env.config
     if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
-    if not (isinstance(seconds, int | float) and math.isfinite(seconds) and seconds > 0):
+    try:
+        ok = not isinstance(seconds, bool) and math.isfinite(float(seconds)) and float(seconds) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
         raise ValueError(f"seconds must be a positive number, got {seconds!r}")
     n_steps = max(1, round(seconds / cfg.ctrl_dt))
     seeds = (int(seed),) if np.ndim(seed) == 0 else tuple(int(s) for s in seed)
@@ -551,26 +614,24 @@ def evaluate(
                 raise ValueError("a per-muscle alpha needs an explicit `condition` label")
             condition = Condition(float(cfg.alpha), cfg.exo)
         conditions = [condition]
-        fn = make_evaluator(env, policy, n_steps, metrics_config, record_frames, batch_models=False)
         args = (keys,)
     else:
         alpha_values = _check_alphas(alphas)
         conditions = [Condition(a, cfg.exo) for a in alpha_values]
-        fn = make_evaluator(env, policy, n_steps, metrics_config, record_frames)
         args = (jnp.asarray(alpha_values, jnp.float32), keys)
 
+    compiled, compile_s, cached = _compile(env, policy, n_steps, metrics_config, record_frames, args)
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    t1 = time.perf_counter()
     summary = jax.block_until_ready(compiled(*args))
-    t2 = time.perf_counter()
+    run_s = time.perf_counter() - t0
     summary = jax.device_get(summary)
     env_seconds = len(conditions) * len(keys) * n_steps * cfg.ctrl_dt
     timing = EvalTiming(
-        compile_s=t1 - t0,
-        run_s=t2 - t1,
+        compile_s=compile_s,
+        compile_cached=cached,
+        run_s=run_s,
         env_seconds=env_seconds,
-        env_seconds_per_s=env_seconds / max(t2 - t1, 1e-9),
+        env_seconds_per_s=env_seconds / max(run_s, 1e-9),
         batch=len(conditions) * len(keys),
         device=f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
     )
@@ -590,7 +651,7 @@ def evaluate(
         curves = jax.tree.map(lambda x, m=m: np.asarray(x[m]), summary.curves)
         qpos = None if summary.qpos is None else np.asarray(summary.qpos[m])
         results.append(
-            ConditionEvaluation(_condition_result(cond, per_env, curves), per_env, curves, qpos, source)
+            ConditionEvaluation(condition_result(cond, per_env, curves), per_env, curves, qpos, source)
         )
     return Evaluation(
         conditions=tuple(results),
@@ -846,6 +907,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 __all__ = [
     "POLICIES",
     "ConditionEvaluation",
+    "ConstantPolicy",
     "DeviceSummary",
     "EnvOutcome",
     "EvalTiming",
@@ -853,6 +915,8 @@ __all__ = [
     "LoadedPolicy",
     "Policy",
     "PooledCurves",
+    "clear_compiled",
+    "condition_result",
     "constant_policy",
     "evaluate",
     "load_checkpoint_policy",

@@ -179,21 +179,13 @@ def train_stage(
     init_fn, update_fn = ppo.make_ppo(env, run.ppo)
     checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints)
     try:
-        key = jax.random.PRNGKey(run.seed)
-        wall_before = 0.0
         t0 = time.perf_counter()
         if metadata is not None:
-            state = checkpointer.restore(jax.eval_shape(init_fn, key))
-            wall_before = float(metadata.get("wall_time_s", 0.0))
+            state = checkpointer.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(run.seed)))
             log(f"{run_dir}: resuming at iteration {int(state.iteration)}/{total}")
-        elif run.init_checkpoint is not None:
-            params, normalizer = _transfer(run, env, log)
-            try:
-                state = init_fn(key, params=params, normalizer=normalizer)
-            except ValueError as exc:
-                raise RunError(f"--init-checkpoint {run.init_checkpoint}: {exc}") from exc
         else:
-            state = init_fn(key)
+            state = _initial_state(run, env, init_fn, log)
+        wall_before = 0.0 if metadata is None else float(metadata.get("wall_time_s", 0.0))
         state = jax.block_until_ready(checkpoint.strong_types(state))
         init_s = time.perf_counter() - t0
 
@@ -278,6 +270,18 @@ def train_stage(
         f"episode length {metrics.get('episode/length', math.nan):.1f}"
     )
     return result
+
+
+def _initial_state(run: RunConfig, env: Env, init_fn: Callable, log: Callable[[str], None]) -> ppo.TrainState:
+    """Fresh networks, or those of `run.init_checkpoint` (a fresh exo actor where the source has none)."""
+    key = jax.random.PRNGKey(run.seed)
+    if run.init_checkpoint is None:
+        return init_fn(key)
+    params, normalizer = _transfer(run, env, log)
+    try:
+        return init_fn(key, params=params, normalizer=normalizer)
+    except ValueError as exc:  # shapes: another observation or action size, or other hidden sizes
+        raise RunError(f"--init-checkpoint {run.init_checkpoint}: {exc}") from exc
 
 
 def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
@@ -442,10 +446,11 @@ def build_parser() -> argparse.ArgumentParser:
             "holds run_config.json, progress.csv and checkpoints/<iteration>/. XLA executables are cached "
             "in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     stage = parser.add_argument_group("stage")
-    stage.add_argument("--stage", choices=STAGES, default="baseline", help="which stage to train")
+    stage.add_argument(
+        "--stage", choices=STAGES, default="baseline", help="which stage to train (default: %(default)s)"
+    )
     stage.add_argument(
         "--alpha",
         type=_alpha,
@@ -474,7 +479,12 @@ def build_parser() -> argparse.ArgumentParser:
         "skips finished stages and resumes an interrupted one",
     )
     training = parser.add_argument_group("training")
-    training.add_argument("--preset", choices=sorted(ppo.PRESETS), default="tiny", help="PPO settings")
+    training.add_argument(
+        "--preset",
+        choices=sorted(ppo.PRESETS),
+        default="tiny",
+        help="PPO settings, a key of mjx_gait.ppo.PRESETS (default: %(default)s)",
+    )
     training.add_argument(
         "--steps",
         type=_positive_int,
@@ -504,9 +514,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="time limit in control steps at 30 Hz (default: the preset's)",
     )
-    training.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (>= 0)")
     training.add_argument(
-        "--impl", choices=IMPLS, default="jax", help="MJX implementation (warp: NVIDIA GPUs)"
+        "--seed", type=_non_negative_int, default=0, help="random seed, >= 0 (default: %(default)s)"
+    )
+    training.add_argument(
+        "--impl",
+        choices=IMPLS,
+        default="jax",
+        help="MJX implementation; warp needs NVIDIA GPUs (default: %(default)s)",
     )
     training.add_argument(
         "--ppo",
@@ -537,10 +552,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=10,
         metavar="K",
-        help="iterations between checkpoints (one is always written at the end)",
+        help="iterations between checkpoints; one is always written at the end (default: %(default)s)",
     )
     output.add_argument(
-        "--keep-checkpoints", type=_positive_int, default=3, metavar="N", help="checkpoints kept"
+        "--keep-checkpoints",
+        type=_positive_int,
+        default=3,
+        metavar="N",
+        help="how many of the latest checkpoints are kept (default: %(default)s)",
     )
     output.add_argument(
         "--resume",
@@ -577,16 +596,9 @@ def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
     if steps is not None:
         changes["num_timesteps"] = steps
     if args.num_envs is not None:
+        # Keep the preset's number of minibatches (as Brax's num_minibatches), not its minibatch size.
         samples = args.num_envs * preset.unroll_length
-        minibatches = preset.num_minibatches
-        if samples % minibatches:
-            multiple = minibatches // math.gcd(minibatches, preset.unroll_length)
-            raise RunError(
-                f"--num-envs {args.num_envs}: {args.num_envs} envs x {preset.unroll_length} steps = "
-                f"{samples} samples do not split into the {args.preset} preset's {minibatches} minibatches; "
-                f"use a multiple of {multiple}"
-            )
-        changes.update(num_envs=args.num_envs, minibatch_size=samples // preset.num_minibatches)
+        changes.update(num_envs=args.num_envs, minibatch_size=max(samples // preset.num_minibatches, 1))
     if args.episode_length is not None:
         changes["episode_length"] = args.episode_length
     base = config_lib.to_dict(dataclasses.replace(preset, **changes))
@@ -634,6 +646,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _run(args)
     except (RunError, checkpoint.CheckpointError) as exc:
         parser.error(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted; continue with the same command plus --resume", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -67,9 +67,9 @@ def test_native_one_process_counts_steps(tmp_path):
     # qpos0 is a valid (if not standing) start; the harness only needs finite states.
     starts = _common.StartStates(d.qpos[None].copy(), d.qvel[None].copy(), d.act[None].copy(), np.zeros(1))
     args = native.build_parser().parse_args(
-        ["--processes", "1", "--steps", "3", "--out", str(tmp_path / "n.jsonl")]
+        ["--processes", "1", "--steps", "3", "--repeats", "2", "--out", str(tmp_path / "n.jsonl")]
     )
     record = native.run(args, starts=starts)
     # 3 control steps x 40 substeps in one process.
     assert record["control_steps_per_process"] == [3]
-    assert record["physics_steps_per_s"] > 0
+    assert record["physics_steps_per_s"] == pytest.approx(max(record["round_physics_steps_per_s"]), abs=0.1)

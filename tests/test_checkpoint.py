@@ -188,7 +188,10 @@ def test_transfer_copies_human_critic_normalizer_and_adds_fresh_exo(runs, tmp_pa
     messages = []
     env = ToyReachEnv(exo=True)
     result = train.train_stage(exo_run, tmp_path / "exo", env=env, progress=False, log=messages.append)
-    assert any("human, critic" in m and "newly initialized: exo" in m for m in messages), messages
+    assert any(
+        "critic, human and the observation normalizer copied" in m and "newly initialized: exo" in m
+        for m in messages
+    ), messages
     # One iteration later the transferred networks moved from their source, so check the start instead:
     init_fn, _ = ppo.make_ppo(env, exo_run.ppo)
     fresh = init_fn(jax.random.PRNGKey(exo_run.seed))

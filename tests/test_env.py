@@ -82,6 +82,16 @@ def test_batched_alpha_changes_right_forces_only(exo_env):
     assert np.abs(forces[0, :13]).min() > 0
 
 
+def test_strength_randomization_batches_only_strength(exo_env):
+    sys_v, in_axes = exo_env.strength_randomization([1.0, 0.5, 0.25])(exo_env.sys)
+    assert sys_v.actuator_gainprm.shape == (3,) + exo_env.sys.actuator_gainprm.shape
+    assert sys_v.body_mass.shape == exo_env.sys.body_mass.shape  # unbatched, in_axes None
+    assert in_axes.actuator_biasprm == 0 and in_axes.body_mass is None
+    f0 = np.asarray(sys_v.actuator_gainprm[:, :26, 2])
+    np.testing.assert_allclose(f0[2, :13] / f0[0, :13], 0.25, rtol=1e-6)
+    np.testing.assert_allclose(f0[2, 13:], f0[0, 13:])
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="integer"):
         env_lib.EnvConfig(ctrl_dt=1 / 30, sim_dt=1 / 1000.5)

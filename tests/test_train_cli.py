@@ -76,8 +76,8 @@ def test_help_mentions_every_flag(capsys):
         (["--stage", "weakness", "--init-checkpoint", "."], "no checkpoint in"),
         (["--init-checkpoint", "/no/such/run"], "checkpoint '/no/such/run' does not exist"),
         (
-            ["--num-envs", "3"],
-            "--num-envs 3: 3 envs x 16 steps = 48 samples do not split into the tiny preset's 4",
+            ["--ppo", "minibatch_size=48"],
+            "minibatch_size=48 must divide num_envs * unroll_length = 8 * 16 = 128",
         ),
         (["--ppo", "learning_rate=-1"], "learning_rate=-1; must be > 0"),
         (["--ppo", "lerning_rate=1e-4"], "--ppo lerning_rate: no field 'lerning_rate'"),

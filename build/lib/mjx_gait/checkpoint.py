@@ -1,0 +1,444 @@
+"""Checkpoints, run directories and the per-iteration CSV log of training runs (host code).
+
+References: orbax-checkpoint `CheckpointManager` (atomic saves: each step is written to a temporary
+folder and renamed when complete; the last few kept); Brax `brax/training/checkpoint.py` (config saved
+next to the params); MuJoCo Playground's `--load_checkpoint_path` (a run directory or one step).
+
+A run directory:
+
+    RUN/
+      run_config.json      RunConfig as JSON, written when the run starts
+      progress.csv         one row per iteration: env steps, wall time, every metric
+      checkpoints/<iteration>/
+        params/            {"human": ..., ["exo": ...,] "critic": ...}
+        opt_state/         Adam state over all params
+        normalizer/        running mean/std of the policy and critic observations
+        env_state/         the batched, wrapped env state (mjx.Data of every env, episode counters)
+        loop/              {"rng", "iteration", "env_steps"}
+        config/            RunConfig as JSON (the one the state was trained with)
+        metadata/          iteration, env_steps, num_iterations, finished, wall_time_s, versions
+
+The env state is stored, so a resumed run continues the exact trajectory: same episodes in flight,
+same random stream, bit-identical parameters to an uninterrupted run (on the same device and build).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime
+import functools
+import json
+import logging
+import math
+import os
+import typing
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+from brax.envs.base import Env
+from brax.training.acme import running_statistics
+from brax.training.types import UInt64
+
+from mjx_gait import config as config_lib
+from mjx_gait import ppo
+
+CHECKPOINTS = "checkpoints"
+RUN_CONFIG = "run_config.json"
+PROGRESS_CSV = "progress.csv"
+STATE_ITEMS = ("params", "opt_state", "normalizer", "env_state", "loop")
+JSON_ITEMS = ("config", "metadata")
+LOG_COLUMNS = ("iteration", "env_steps", "wall_time_s", "steps_per_s")
+"""The first CSV columns; the metrics of `update_fn` follow, sorted by name."""
+
+
+class _QuietReadOnly(logging.Filter):
+    # orbax warns on every read-only CheckpointManager, the right kind for reading another run.
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        return not (message.startswith("CheckpointManagerOptions.read_only") or "is read only" in message)
+
+
+logging.getLogger("absl").addFilter(_QuietReadOnly())
+
+
+class CheckpointError(ValueError):
+    """A checkpoint or run directory that cannot be used as asked; the message says why."""
+
+
+def is_run_dir(path: str | os.PathLike) -> bool:
+    path = Path(path)
+    return (path / RUN_CONFIG).is_file() or (path / CHECKPOINTS).is_dir()
+
+
+def _manager(directory: Path, keep: int | None = None, read_only: bool = False) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep,
+        create=not read_only,
+        read_only=read_only,
+        # Synchronous: the state is small next to an iteration, and a save is complete when save() returns.
+        enable_async_checkpointing=False,
+        # A save interrupted by a kill leaves a temporary folder; it is never a step, and is removed.
+        cleanup_tmp_directories=not read_only,
+    )
+    return ocp.CheckpointManager(directory, options=options)
+
+
+class Checkpointer:
+    """Saves and restores `ppo.TrainState`s plus their config in `RUN/checkpoints/<iteration>`."""
+
+    def __init__(self, run_dir: str | os.PathLike, keep: int = 3):
+        self.directory = Path(run_dir).absolute() / CHECKPOINTS
+        self._manager = _manager(self.directory, keep=keep)
+
+    def latest_step(self) -> int | None:
+        return self._manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return sorted(self._manager.all_steps())
+
+    def save(self, state: ppo.TrainState, config: Mapping[str, Any], metadata: Mapping[str, Any]) -> int:
+        """Write `state` at step `state.iteration`, atomically; returns the step."""
+        step = int(state.iteration)
+        items = {name: ocp.args.StandardSave(tree) for name, tree in _state_items(state).items()}
+        items["config"] = ocp.args.JsonSave(dict(config))
+        items["metadata"] = ocp.args.JsonSave({**metadata, "iteration": step, "saved_at": _now()})
+        self._manager.save(step, args=ocp.args.Composite(**items), force=True)
+        self._manager.wait_until_finished()
+        return step
+
+    def restore(self, template: ppo.TrainState, step: int | None = None) -> ppo.TrainState:
+        """The state at `step` (default: the latest), restored into `template`'s structure and dtypes."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise CheckpointError(f"no checkpoint in {self.directory}")
+        abstract = {name: _abstract(tree) for name, tree in _state_items(template).items()}
+        restored = self._manager.restore(
+            step, args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in abstract.items()})
+        )
+        loop = restored["loop"]
+        return ppo.TrainState(
+            params=restored["params"],
+            opt_state=restored["opt_state"],
+            normalizer=restored["normalizer"],
+            env_state=_unpack(restored["env_state"], template.env_state),
+            rng=loop["rng"],
+            iteration=loop["iteration"],
+            env_steps=loop["env_steps"],
+        )
+
+    def read_json(self, item: str, step: int | None = None) -> dict:
+        return read_json_item(self.directory, self.latest_step() if step is None else step, item)
+
+    def close(self) -> None:
+        self._manager.close()
+
+
+def _state_items(state: ppo.TrainState) -> dict[str, Any]:
+    return {
+        "params": state.params,
+        "opt_state": state.opt_state,
+        "normalizer": state.normalizer,
+        "env_state": _pack(state.env_state),
+        "loop": {"rng": state.rng, "iteration": state.iteration, "env_steps": state.env_steps},
+    }
+
+
+def _pack(tree) -> dict[str, Any]:
+    """The non-empty leaves of `tree` as {"leaf_<index in flatten order>": array}.
+
+    orbax cannot save zero-size arrays, and mjx.Data has some (e.g. `history` of a model without
+    delays); `_unpack` rebuilds them, and the structure, from a template of the same tree.
+    """
+    return {f"leaf_{i:05d}": x for i, x in enumerate(jax.tree.leaves(tree)) if _size(x) > 0}
+
+
+def _size(x) -> int:
+    return math.prod(np.shape(x))  # np.shape reads `.shape`, so this works for ShapeDtypeStructs too
+
+
+def _unpack(packed: Mapping[str, Any], template):
+    leaves, treedef = jax.tree.flatten(template)
+    out = []
+    for i, leaf in enumerate(leaves):
+        if _size(leaf) == 0:
+            out.append(jnp.zeros(np.shape(leaf), jnp.result_type(leaf)))
+        else:
+            out.append(packed[f"leaf_{i:05d}"])
+    return jax.tree.unflatten(treedef, out)
+
+
+def _abstract(tree):
+    # Strong (not weakly) typed, on the default device: what `strong_types` makes of a live state.
+    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x), sharding=sharding), tree
+    )
+
+
+def strong_types(tree):
+    """`tree` with weakly typed leaves (e.g. jit outputs of Python scalars) made strongly typed.
+
+    A restored checkpoint is strongly typed; passing every state through this before compiling makes a
+    fresh and a resumed run compile the same `update_fn`, so they compute the same numbers.
+    """
+
+    def strong(x):
+        if isinstance(x, float | int) or getattr(jax.typeof(x), "weak_type", False):
+            return jnp.array(np.asarray(x))
+        return x
+
+    return jax.tree.map(strong, tree)
+
+
+def read_json_item(checkpoints_dir: Path, step: int, item: str) -> dict:
+    manager = _manager(checkpoints_dir, read_only=True)
+    try:
+        return dict(manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))[item])
+    finally:
+        manager.close()
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> tuple[Path, int]:
+    """`(checkpoints directory, step)` for a run directory (its latest checkpoint), its `checkpoints/`
+    folder (the latest) or one step folder `checkpoints/<iteration>`."""
+    path = Path(path).expanduser().absolute()
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    if not os.access(path, os.R_OK | os.X_OK):
+        raise CheckpointError(f"checkpoint {str(path)!r} is not readable")
+    if path.name.isdigit() and path.parent.name == CHECKPOINTS:
+        directory, step = path.parent, int(path.name)
+        if step not in _steps(directory):
+            raise CheckpointError(f"checkpoint {str(path)!r} is incomplete (an interrupted save?)")
+        return directory, step
+    directory = path / CHECKPOINTS if (path / CHECKPOINTS).is_dir() else path
+    steps = _steps(directory)
+    if not steps:
+        raise CheckpointError(
+            f"no checkpoint in {str(path)!r}: give a run directory (holding {CHECKPOINTS}/), its "
+            f"{CHECKPOINTS}/ folder or one step folder {CHECKPOINTS}/<iteration>"
+        )
+    return directory, steps[-1]
+
+
+def _steps(directory: Path) -> list[int]:
+    if not directory.is_dir():
+        return []
+    manager = _manager(directory, read_only=True)
+    try:
+        return sorted(manager.all_steps())
+    finally:
+        manager.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworksCheckpoint:
+    """The networks of one checkpoint (for transfer and evaluation), with its config and metadata."""
+
+    params: dict  # {agent name: actor params, ..., "critic": critic params}
+    normalizer: running_statistics.RunningStatisticsState
+    run_config: config_lib.RunConfig
+    metadata: dict
+    path: Path  # the step folder
+
+
+def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
+    """Params, normalizer and config of the checkpoint at `path` (see `resolve_checkpoint`)."""
+    directory, step = resolve_checkpoint(path)
+    manager = _manager(directory, read_only=True)
+    try:
+        restored = manager.restore(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardRestore(),
+                normalizer=ocp.args.StandardRestore(),
+                config=ocp.args.JsonRestore(),
+                metadata=ocp.args.JsonRestore(),
+            ),
+        )
+    except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
+        raise CheckpointError(f"could not read checkpoint {str(directory / str(step))!r}: {exc}") from exc
+    finally:
+        manager.close()
+    try:
+        run_config = config_lib.run_config_from_dict(restored["config"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(
+            f"checkpoint {str(directory / str(step))!r} has an unusable config: {exc}"
+        ) from exc
+    return NetworksCheckpoint(
+        params=dict(restored["params"]),
+        normalizer=_normalizer_from_tree(restored["normalizer"]),
+        run_config=run_config,
+        metadata=dict(restored["metadata"]),
+        path=directory / str(step),
+    )
+
+
+def _normalizer_from_tree(tree: Mapping) -> running_statistics.RunningStatisticsState:
+    # Restored without a template, brax's RunningStatisticsState comes back as a dict of its fields.
+    count = tree["count"]
+    if isinstance(count, Mapping):
+        count = UInt64(hi=count["hi"], lo=count["lo"])
+    return running_statistics.RunningStatisticsState(
+        mean=dict(tree["mean"]),
+        std=dict(tree["std"]),
+        count=count,
+        summed_variance=dict(tree["summed_variance"]),
+        std_eps=tree["std_eps"],
+    )
+
+
+class LoadedPolicy(typing.NamedTuple):
+    """What `load_policy` returns; unpack it or use the names."""
+
+    policy_fn: Callable[[Mapping[str, jax.Array]], jax.Array]
+    """`policy_fn(obs) -> action [..., action_size]`: every actor's mean (deterministic), jitted."""
+    params: dict
+    normalizer: running_statistics.RunningStatisticsState
+    env_config: Any  # env.EnvConfig
+    ppo_config: ppo.PPOConfig
+
+
+def load_policy(path: str | os.PathLike, env: Env | None = None) -> LoadedPolicy:
+    """Restore the deterministic policy of a checkpoint (a run directory, or a step) in one call.
+
+    `env` defaults to the gait env of the checkpoint's config; pass one to skip building it (it must
+    have the checkpoint's observation and action layout).
+    """
+    checkpoint = restore_networks(path)
+    run_config = checkpoint.run_config
+    if env is None:
+        from mjx_gait.env import GaitEnv
+
+        env = GaitEnv(run_config.env)
+    expected = jax.eval_shape(ppo.make_networks(env, run_config.ppo).init, jax.random.PRNGKey(0))
+    _check_same_shapes(expected, checkpoint.params, str(checkpoint.path))
+    policy = ppo.make_policy(env, run_config.ppo)
+    policy_fn = jax.jit(functools.partial(policy, checkpoint.params, checkpoint.normalizer))
+    return LoadedPolicy(policy_fn, checkpoint.params, checkpoint.normalizer, run_config.env, run_config.ppo)
+
+
+def _check_same_shapes(expected, got, where: str) -> None:
+    want = {
+        jax.tree_util.keystr(p): np.shape(x) for p, x in jax.tree_util.tree_flatten_with_path(expected)[0]
+    }
+    have = {jax.tree_util.keystr(p): np.shape(x) for p, x in jax.tree_util.tree_flatten_with_path(got)[0]}
+    if want != have:
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        details = ", ".join(f"{k}: stored {have.get(k)}, env needs {want.get(k)}" for k in diff[:6])
+        raise CheckpointError(f"checkpoint {where!r} does not fit the env: {details}")
+
+
+class ProgressLog:
+    """`progress.csv`: one row per iteration. Reopening for a resume drops rows after `from_iteration`,
+    the iterations that were lost with the killed run and will be trained again."""
+
+    def __init__(self, path: str | os.PathLike, from_iteration: int = 0):
+        self.path = Path(path)
+        self._columns: list[str] | None = None
+        kept: list[dict] = []
+        if self.path.exists() and from_iteration > 0:
+            with self.path.open(newline="") as f:
+                reader = csv.DictReader(f)
+                self._columns = list(reader.fieldnames or [])
+                kept = [row for row in reader if _int(row.get("iteration")) <= from_iteration]
+        if self._columns:
+            tmp = self.path.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as f:
+                writer = csv.DictWriter(f, self._columns)
+                writer.writeheader()
+                writer.writerows(kept)
+            os.replace(tmp, self.path)
+        elif self.path.exists():
+            self.path.unlink()
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        new = self._columns is None
+        if new:
+            self._columns = [*LOG_COLUMNS, *sorted(k for k in row if k not in LOG_COLUMNS)]
+        with self.path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, self._columns, extrasaction="ignore", restval="")
+            if new:
+                writer.writeheader()
+            writer.writerow({k: _cell(v) for k, v in row.items()})
+
+
+def _int(value) -> int:
+    try:
+        return int(float(value))
+    except (TypeError, ValueError):
+        return -1
+
+
+def _cell(value):
+    value = np.asarray(value)
+    if value.shape != ():
+        return json.dumps(value.tolist())
+    value = value.item()
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else repr(value)
+    return value
+
+
+def read_progress(path: str | os.PathLike) -> list[dict[str, float]]:
+    """`progress.csv` (a run directory or the file) as a list of rows of floats."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / PROGRESS_CSV
+    with path.open(newline="") as f:
+        return [
+            {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
+            for row in csv.DictReader(f)
+        ]
+
+
+def write_run_config(run_dir: Path, run_config: config_lib.RunConfig) -> None:
+    tmp = run_dir / (RUN_CONFIG + ".tmp")
+    tmp.write_text(json.dumps(config_lib.to_dict(run_config), indent=2) + "\n")
+    os.replace(tmp, run_dir / RUN_CONFIG)
+
+
+def read_run_config(run_dir: Path) -> dict | None:
+    """The stored config of a run: its latest checkpoint's, else `run_config.json`, else None."""
+    checkpoints = run_dir / CHECKPOINTS
+    steps = _steps(checkpoints)
+    if steps:
+        return read_json_item(checkpoints, steps[-1], "config")
+    if (run_dir / RUN_CONFIG).is_file():
+        try:
+            return json.loads((run_dir / RUN_CONFIG).read_text())
+        except json.JSONDecodeError as exc:
+            raise CheckpointError(f"{str(run_dir / RUN_CONFIG)!r} is not valid JSON: {exc}") from exc
+    return None
+
+
+def latest_metadata(run_dir: Path) -> dict | None:
+    steps = _steps(run_dir / CHECKPOINTS)
+    return read_json_item(run_dir / CHECKPOINTS, steps[-1], "metadata") if steps else None
+
+
+def versions() -> dict[str, str]:
+    import brax
+    import mujoco
+
+    import mjx_gait
+
+    return {
+        "mjx_gait": mjx_gait.__version__,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "brax": brax.__version__,
+        "orbax": ocp.__version__,
+        "backend": jax.default_backend(),
+    }

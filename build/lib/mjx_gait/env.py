@@ -1,0 +1,428 @@
+"""The gait imitation environment: one MJX musculoskeletal model, brax `Env` API, paper eqs. 3-4 reward.
+
+Written for one environment; batch it with brax's wrappers (`brax.envs.wrappers.training.wrap`, or
+`wrap_for_training` below, which also batches weakness levels as model parameters). Design after
+MuJoCo Playground's locomotion envs (ids looked up once, reward terms as pure functions, every term
+logged) and the paper's MyoAssist set-up (30 Hz control, 1200 Hz physics, reference-state init).
+
+Observation `obs["state"]`, 65-D, shared by the human and the exo actor (paper: "a 65-D observation"):
+  [0:12]   leg joint angles (rad): `model.LEG_JOINTS`
+  [12:24]  leg joint velocities (rad/s), same order
+  [24]     pelvis height (m)
+  [25:27]  pelvis roll, pitch (rad), reference convention (`reference.py`)
+  [27:30]  pelvis linear velocity (m/s) in the heading frame (x forward, y left, z up)
+  [30:33]  pelvis angular velocity (rad/s), root frame
+  [33:59]  muscle activations, `model.MUSCLES` order
+  [59:63]  vertical contact force / body weight: foot_l, toes_l, foot_r, toes_r
+  [63:65]  cos, sin of 2 pi phase
+`obs["critic"]`: "state" repeats it; "privileged" (default) appends the reference joint angles at
+the current phase (10), the strength scales of the 26 muscles and the exo command (1): 102-D.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from flax import struct
+from mujoco import mjx
+
+from mjx_gait import model as model_lib
+from mjx_gait import reference as reference_lib
+from mjx_gait import reward as reward_lib
+
+log = logging.getLogger(__name__)
+
+OBS_SIZE = 65
+IMPLS = ("jax", "warp")
+CRITIC_OBS = ("state", "privileged")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines an environment; stored in checkpoints."""
+
+    exo: bool = False
+    alpha: float | tuple[tuple[str, float], ...] = 1.0
+    """Right-leg strength in (0, 1], or ((muscle, scale), ...) for per-muscle weakness."""
+    ctrl_dt: float = 1.0 / 30.0
+    sim_dt: float = 1.0 / 1200.0
+    target_speed: float = 1.25
+    episode_length: int = 300
+    """Control steps before truncation (10 s at 30 Hz); used by `wrap_for_training`."""
+    min_pelvis_height: float = 0.65
+    """Termination below this pelvis height (m); standing height is about 0.93 m."""
+    max_joint_error: float = 0.7
+    """Termination when the RMS error of the tracked joint angles exceeds this (rad)."""
+    critic_obs: str = "privileged"
+    impl: str = "jax"
+    reference: str | None = None
+    """Path of a user reference (`.json`, `.mot`, `.sto`, `.csv`); None is the built-in gait."""
+    reward: reward_lib.RewardConfig = dataclasses.field(default_factory=reward_lib.RewardConfig)
+    model: model_lib.ModelOptions = dataclasses.field(default_factory=model_lib.ModelOptions)
+    """Structural/solver options; its timestep is replaced by `sim_dt`."""
+    record_every: int = 4
+    """Substeps between samples of `step_with_trace` (4 -> 300 Hz at 1200 Hz physics)."""
+
+    def __post_init__(self):
+        if isinstance(self.alpha, Mapping):
+            object.__setattr__(self, "alpha", tuple(sorted(self.alpha.items())))
+        model_lib.strength_scale(self.alpha_value)  # validates
+        if not (0.0 < self.sim_dt <= self.ctrl_dt):
+            raise ValueError(f"need 0 < sim_dt <= ctrl_dt, got sim_dt={self.sim_dt!r}, ctrl_dt={self.ctrl_dt!r}")
+        ratio = self.ctrl_dt / self.sim_dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"ctrl_dt / sim_dt must be an integer, got {ratio:.6f}")
+        if not (0.0 < self.target_speed <= 3.0):
+            raise ValueError(f"target_speed must be in (0, 3] m/s, got {self.target_speed!r}")
+        if not (isinstance(self.episode_length, int) and self.episode_length >= 1):
+            raise ValueError(f"episode_length must be an integer >= 1, got {self.episode_length!r}")
+        if self.critic_obs not in CRITIC_OBS:
+            raise ValueError(f"critic_obs must be one of {CRITIC_OBS}, got {self.critic_obs!r}")
+        if self.impl not in IMPLS:
+            raise ValueError(f"impl must be one of {IMPLS}, got {self.impl!r}")
+        if not (isinstance(self.record_every, int) and self.record_every >= 1):
+            raise ValueError(f"record_every must be an integer >= 1, got {self.record_every!r}")
+        if self.min_pelvis_height < 0 or self.max_joint_error <= 0:
+            raise ValueError(
+                f"min_pelvis_height must be >= 0 and max_joint_error > 0, got "
+                f"{self.min_pelvis_height!r}, {self.max_joint_error!r}"
+            )
+
+    @property
+    def alpha_value(self) -> float | dict[str, float]:
+        return dict(self.alpha) if isinstance(self.alpha, tuple) else self.alpha
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.ctrl_dt / self.sim_dt))
+
+    @property
+    def model_options(self) -> model_lib.ModelOptions:
+        return dataclasses.replace(self.model, timestep=self.sim_dt)
+
+
+@struct.dataclass
+class Trace:
+    """Physics-rate samples of one control step, `[n_substeps // record_every, ...]`."""
+
+    contact: jax.Array  # [S, 2] vertical force (N) of foot + toes, left then right
+    angles: jax.Array  # [S, 2, 3] hip flexion, knee, ankle (rad), left then right
+    exo_torque: jax.Array  # [S] N·m applied at ankle_angle_r (negative = plantarflexion)
+    pelvis_pos: jax.Array  # [S, 3]
+
+
+def put_model(m: mujoco.MjModel, impl: str = "jax"):
+    """`mjx.put_model`, falling back to impl="jax" with a warning when warp-lang is missing."""
+    if impl == "warp":
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            log.warning("impl='warp' needs warp-lang (pip install 'mjx_gait[warp]'); falling back to 'jax'")
+            impl = "jax"
+    return mjx.put_model(m, impl=impl)
+
+
+class GaitEnv(Env):
+    """Imitation walking with 26 muscles (human agent) and optionally the right-ankle exo (exo agent)."""
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config = config or EnvConfig()
+        self.mj_model = model_lib.build_model(
+            exo=config.exo, alpha=config.alpha_value, **dataclasses.asdict(config.model_options)
+        )
+        self.sys = put_model(self.mj_model, config.impl)
+        m = self.mj_model
+        self._muscle_ids = model_lib.muscle_ids(m)
+        self._base_gainprm = np.array(m.actuator_gainprm)
+        self._base_biasprm = np.array(m.actuator_biasprm)
+        self._base_gainprm[self._muscle_ids, 2] /= model_lib.strength_scale(config.alpha_value)
+        self._base_biasprm[self._muscle_ids, 2] /= model_lib.strength_scale(config.alpha_value)
+        self._exo_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, model_lib.EXO_ACTUATOR)
+
+        jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
+        self._leg_qadr = np.array([m.jnt_qposadr[jid(n)] for n in model_lib.LEG_JOINTS])
+        self._leg_dadr = np.array([m.jnt_dofadr[jid(n)] for n in model_lib.LEG_JOINTS])
+        self._exo_dadr = m.jnt_dofadr[jid(model_lib.EXO_JOINT)]
+        ref = reference_lib.load_reference(config.reference)
+        self.reference = ref
+        self._ref_qadr = np.array([m.jnt_qposadr[jid(n)] for n in ref.joint_names])
+        self._ref_dadr = np.array([m.jnt_dofadr[jid(n)] for n in ref.joint_names])
+        self._metric_dadr = np.array(
+            [m.jnt_dofadr[jid(f"{j}_{s}")] for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
+        )
+        self._metric_qadr = np.array(
+            [m.jnt_qposadr[jid(f"{j}_{s}")] for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
+        )
+        self._rho = float(ref.speed_scale(config.target_speed))
+        self._period = float(ref.period)
+        self._table = reference_lib.make_reference_table(m, ref, num_phases=200)
+        self._ee_ids = np.array([m.body(b).id for b in reference_lib.END_EFFECTOR_BODIES])
+        self._facing_inv = _quat_conj(reference_lib.facing_quat(m))
+        groups = model_lib.contact_sensor_slices(m)
+        self._contact_adr = [groups[g] for g in model_lib.CONTACT_GROUPS]
+        self.body_weight = float(m.body_mass.sum() * -m.opt.gravity[2])
+        self._agent_actions = {"human": np.arange(len(model_lib.MUSCLES))}
+        if config.exo:
+            self._agent_actions["exo"] = np.array([len(model_lib.MUSCLES)])
+
+    # brax Env API.
+    @property
+    def observation_size(self):
+        return {"state": (OBS_SIZE,), "critic": (self._critic_size,)}
+
+    @property
+    def _critic_size(self) -> int:
+        return OBS_SIZE + (len(self.reference.joint_names) + len(model_lib.MUSCLES) + 1
+                           if self.config.critic_obs == "privileged" else 0)
+
+    @property
+    def action_size(self) -> int:
+        return len(model_lib.MUSCLES) + (1 if self.config.exo else 0)
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def agent_actions(self) -> dict[str, np.ndarray]:
+        """Indices of each agent's outputs in the flat action vector."""
+        return self._agent_actions
+
+    @property
+    def dt(self) -> float:
+        return self.config.ctrl_dt
+
+    def phase(self, data) -> jax.Array:
+        """Gait phase in [0, 1). The start phase is encoded as the start time, so auto-reset restores it."""
+        return jnp.mod(data.time * self._rho / self._period, 1.0)
+
+    def reset(self, rng: jax.Array) -> State:
+        """Reference-state initialization at a uniformly random phase, activations at 0."""
+        phase0 = jax.random.uniform(rng, ())
+        qpos = self._table.qpos_at(phase0)
+        qpos = qpos.at[0].set(0.0)  # start every episode at x = 0
+        qvel = self._table.qvel_at(phase0) * self._rho  # the table is at the reference's own speed
+        data = mjx.make_data(self.sys)
+        data = data.replace(
+            qpos=qpos.astype(data.qpos.dtype),
+            qvel=qvel.astype(data.qvel.dtype),
+            time=jnp.asarray(phase0 * self._period / self._rho, data.time.dtype),
+        )
+        data = mjx.forward(self.sys, data)
+        obs = self._observation(data, jnp.zeros(()))
+        zero = jnp.zeros(())
+        metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
+        metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
+        metrics.update({"joint_error": zero, "exo_torque": zero, "reward": zero})
+        return State(data, obs, zero, zero, metrics, {})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        data, nan, _ = self._advance(state.pipeline_state, action, record=False)
+        return self._finish(state, data, action, nan)
+
+    def step_with_trace(self, state: State, action: jax.Array) -> tuple[State, Trace]:
+        """`step`, plus physics-rate samples for the gait metrics (evaluation)."""
+        data, nan, trace = self._advance(state.pipeline_state, action, record=True)
+        return self._finish(state, data, action, nan), trace
+
+    # Internals.
+    def _ctrl(self, action: jax.Array) -> jax.Array:
+        action = jnp.clip(action, -1.0, 1.0)
+        ctrl = jnp.zeros(self.sys.nu, action.dtype)
+        ctrl = ctrl.at[self._muscle_ids].set((action[self._agent_actions["human"]] + 1.0) / 2.0)
+        if self.config.exo:
+            ctrl = ctrl.at[self._exo_id].set((action[self._agent_actions["exo"][0]] - 1.0) / 2.0)
+        return ctrl
+
+    def _advance(self, data, action, record: bool):
+        """n_substeps physics steps. An env that turns non-finite freezes at its last finite state, so
+        a NaN never reaches the batch's solver loops; the episode then ends with metrics['nan'] = 1."""
+        data = data.replace(ctrl=self._ctrl(action).astype(data.ctrl.dtype))
+
+        def substep(carry, _):
+            d, bad = carry
+            nd = mjx.step(self.sys, d)
+            ok = jnp.isfinite(nd.qpos).all() & jnp.isfinite(nd.qvel).all() & jnp.isfinite(nd.act).all()
+            nd = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nd, d)
+            return (nd, bad | ~ok), (self._sample(nd) if record else None)
+
+        k, n = self.config.record_every, self.config.n_substeps
+        if not record:
+            (data, bad), _ = jax.lax.scan(substep, (data, jnp.array(False)), None, length=n)
+            return data, bad, None
+        # Record every k-th substep: an outer scan over samples, an inner one over k substeps.
+        def block(carry, _):
+            carry, samples = jax.lax.scan(substep, carry, None, length=k)
+            return carry, jax.tree.map(lambda x: x[-1], samples)
+
+        (data, bad), trace = jax.lax.scan(block, (data, jnp.array(False)), None, length=n // k)
+        rest = n - (n // k) * k
+        if rest:
+            (data, bad), _ = jax.lax.scan(substep, (data, bad), None, length=rest)
+        return data, bad, trace
+
+    def _contact_forces(self, data) -> jax.Array:
+        """Normal force (N) of foot_l, toes_l, foot_r, toes_r from the contact sensors."""
+        return jnp.stack([data.sensordata[adr].sum() for adr in self._contact_adr])
+
+    def _exo_torque(self, data) -> jax.Array:
+        """Exo torque at the ankle (N·m): actuator force (ctrl units) times the gear."""
+        if not self.config.exo:
+            return jnp.zeros(())
+        return data.actuator_force[self._exo_id] * self.mj_model.actuator_gear[self._exo_id, 0]
+
+    def _sample(self, data) -> Trace:
+        f = self._contact_forces(data)
+        exo = self._exo_torque(data)
+        return Trace(
+            contact=jnp.stack([f[0] + f[1], f[2] + f[3]]),
+            angles=data.qpos[self._metric_qadr].reshape(2, 3),
+            exo_torque=exo,
+            pelvis_pos=data.qpos[:3],
+        )
+
+    def _pelvis_euler(self, data) -> jax.Array:
+        """Pelvis (roll, pitch, yaw) in the reference convention R = Rz(yaw) Ry(pitch) Rx(roll)."""
+        q = _quat_mul(data.qpos[3:7], jnp.asarray(self._facing_inv, data.qpos.dtype))
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return jnp.stack([roll, pitch, yaw])
+
+    def _observation(self, data, exo_cmd) -> dict[str, jax.Array]:
+        euler = self._pelvis_euler(data)
+        c, s = jnp.cos(euler[2]), jnp.sin(euler[2])
+        v = data.qvel[:3]
+        v_heading = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+        phase = self.phase(data)
+        contact = self._contact_forces(data) / self.body_weight
+        state = jnp.concatenate(
+            [
+                data.qpos[self._leg_qadr],
+                data.qvel[self._leg_dadr],
+                data.qpos[2:3],
+                euler[:2],
+                v_heading,
+                data.qvel[3:6],
+                data.act,  # the 26 muscles are the only actuators with activation dynamics
+                contact,
+                jnp.stack([jnp.cos(2 * jnp.pi * phase), jnp.sin(2 * jnp.pi * phase)]),
+            ]
+        )
+        state = jnp.nan_to_num(state.astype(jnp.float32), posinf=0.0, neginf=0.0)
+        critic = state
+        if self.config.critic_obs == "privileged":
+            scale = self.sys.actuator_gainprm[self._muscle_ids, 2] / self._base_gainprm[self._muscle_ids, 2]
+            critic = jnp.concatenate(
+                [state, self.reference.qpos(phase).astype(jnp.float32), scale.astype(jnp.float32),
+                 jnp.reshape(exo_cmd, (1,)).astype(jnp.float32)]
+            )
+        return {"state": state, "critic": critic}
+
+    def reward_terms(self, data, prev_act) -> tuple[dict[str, jax.Array], jax.Array]:
+        """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the RMS joint error."""
+        phase = self.phase(data)
+        euler = self._pelvis_euler(data)
+        q = jnp.concatenate([data.qpos[self._ref_qadr], euler[:2]])
+        q_ref = jnp.concatenate([self.reference.qpos(phase), self.reference.pelvis_euler(phase)[:2]])
+        qd = jnp.concatenate([data.qvel[self._ref_dadr], data.qvel[0:1]])
+        qd_ref = jnp.concatenate(
+            [self.reference.qvel(phase), self.reference.pelvis_forward_velocity(phase)[None]]
+        )
+        p = data.xpos[self._ee_ids] - data.qpos[None, :3]
+        p_ref = self._table.ee_at(phase, frame="pelvis")
+        terms = reward_lib.compute_reward_terms(
+            self.config.reward, q=q, q_ref=q_ref, qd=qd, qd_ref=qd_ref, rho=self._rho, p=p, p_ref=p_ref,
+            act=data.act, prev_act=prev_act, dt=self.config.ctrl_dt,
+        )
+        joint_err = jnp.sqrt(jnp.mean(jnp.square(q[:10] - q_ref[:10])))
+        return terms, joint_err
+
+    def _finish(self, state: State, data, action, nan) -> State:
+        cfg = self.config
+        terms, joint_err = self.reward_terms(data, state.pipeline_state.act)
+        reward = reward_lib.combine(cfg.reward, terms)
+        fell = data.qpos[2] < cfg.min_pelvis_height
+        off = joint_err > cfg.max_joint_error
+        done = fell | off | nan
+        reward = jnp.where(nan, 0.0, reward)
+        exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())
+        obs = self._observation(data, exo_cmd)
+        metrics = {f"reward/{k}": jnp.where(nan, 0.0, v) for k, v in terms.items()}
+        metrics.update(
+            nan=nan.astype(jnp.float32),
+            fell=fell.astype(jnp.float32),
+            off_reference=off.astype(jnp.float32),
+            forward_speed=data.qvel[0],
+            joint_error=joint_err,
+            exo_torque=self._exo_torque(data),
+            reward=reward.astype(jnp.float32),  # brax's training loop expects the total here
+        )
+        return state.replace(
+            pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+            done=done.astype(jnp.float32), metrics=metrics,
+        )
+
+    # Weakness as a batched model parameter.
+    def with_strength(self, alpha) -> mjx.Model:
+        """This env's mjx.Model at right-leg strength `alpha` (traceable: vmap it over alphas)."""
+        scale = jnp.ones(len(model_lib.MUSCLES)).at[: len(model_lib.RIGHT_MUSCLES)].set(alpha)
+        return model_lib.apply_strength(self.sys, self._base_gainprm, self._base_biasprm, scale,
+                                        self._muscle_ids)
+
+    def strength_randomization(self, alphas):
+        """A brax `randomization_fn` giving env i the right-leg strength alphas[i] (`[num_envs]`)."""
+        alphas = jnp.asarray(alphas, jnp.float32)
+        for a in np.asarray(alphas).ravel():
+            model_lib._check_alpha(a, "right leg")
+
+        def randomize(sys):
+            del sys
+            batched = jax.vmap(self.with_strength)(alphas)
+            in_axes = jax.tree.map(lambda _: None, self.sys)
+            in_axes = in_axes.replace(actuator_gainprm=0, actuator_biasprm=0)
+            return batched, in_axes
+
+        return randomize
+
+
+def _quat_mul(a, b):
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return jnp.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def _quat_conj(q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def make_env(*, exo: bool = False, alpha: float | Mapping[str, float] = 1.0, **options) -> GaitEnv:
+    """The gait env (a brax `Env`); `options` are `EnvConfig` fields."""
+    allowed = {f.name for f in dataclasses.fields(EnvConfig)} - {"exo", "alpha"}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ValueError(f"unknown env option(s) {unknown}; allowed: {sorted(allowed)}")
+    return GaitEnv(EnvConfig(exo=exo, alpha=alpha, **options))
+
+
+def wrap_for_training(env: GaitEnv, episode_length: int | None = None, alphas=None):
+    """brax's Vmap (or per-env strength) -> Episode -> AutoReset wrappers."""
+    from brax.envs.wrappers.training import wrap
+
+    randomization_fn = None if alphas is None else env.strength_randomization(alphas)
+    return wrap(env, episode_length=episode_length or env.config.episode_length, action_repeat=1,
+                randomization_fn=randomization_fn)

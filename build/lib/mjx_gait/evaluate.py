@@ -1,0 +1,934 @@
+"""Batched deterministic evaluation of gait policies: gait metrics, Table 1, Figs. 2-5 and alpha sweeps.
+
+Paper Sec. II-D ("Evaluation") and Sec. III. Device part: `make_evaluator` builds one jit-able function
+that rolls out `n_models x n_envs` envs at once (`vmap` over right-leg strengths as a model parameter, then
+over reset keys; `lax.scan` over control steps of `GaitEnv.step_with_trace`, no auto-reset) and reduces the
+physics-rate traces on the device (`reduce_traces`: `analyze_gait` per env, falls, speed, curves pooled over
+envs), so only per-env metrics and per-condition curves reach the host. Host part: `evaluate` (timing,
+numpy results), `write_results` (JSON, Table 1, figures, videos) and the CLI `main`.
+
+Choices where the paper is silent:
+- An env has fallen from the first physics-rate sample with the pelvis below `EnvConfig.min_pelvis_height`;
+  a fallen env, or one whose physics turned non-finite, is invalid: its metrics are NaN and it is left out
+  of every summary (the fall time is recorded). Leaving the reference (`max_joint_error`) is not a fall.
+- Walking speed is the pelvis x displacement over the steady-state window [`steady_state_start`, end]
+  divided by its duration (the same window as the gait cycles).
+- Every strength level of a sweep uses the same reset keys (common random numbers), so differences between
+  alphas come from alpha, not from different initial phases.
+- Time in the trace: sample i is at (i + 1) * dt after the reset (`step_with_trace` records the end of each
+  block of `record_every` substeps); the metrics' steady-state start counts from sample 0.
+
+A policy is any jit-traceable, deterministic `policy(obs_dict) -> action [action_size]` for one env;
+`zero_policy`, `passive_policy`, `constant_policy` and `load_checkpoint_policy` make them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import functools
+import json
+import logging
+import math
+import re
+import sys
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_gait import figures, paper
+from mjx_gait import metrics as metrics_lib
+from mjx_gait.env import IMPLS, EnvConfig, GaitEnv, Trace
+from mjx_gait.paper import Condition
+
+log = logging.getLogger(__name__)
+
+DEFAULT_METRICS = metrics_lib.MetricsConfig()
+
+Policy = Callable[[Mapping[str, jax.Array]], jax.Array]
+"""`policy(obs_dict) -> action [action_size]` for one env; deterministic and jit-traceable."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ConstantPolicy:
+    """The same action [action_size] for every observation. Hashable by value, so equal constant policies
+    share one compiled rollout (see `evaluate`)."""
+
+    action: tuple[float, ...]
+
+    def __call__(self, obs) -> jax.Array:
+        del obs
+        return jnp.asarray(self.action, jnp.float32)
+
+
+def constant_policy(action) -> Policy:
+    """A policy that ignores the observation and always returns `action` [action_size]."""
+    return ConstantPolicy(tuple(float(a) for a in np.ravel(action)))
+
+
+def zero_policy(env: GaitEnv) -> Policy:
+    """Action 0 everywhere: every muscle at excitation 0.5, the exo at half its plantarflexion torque."""
+    return constant_policy(np.zeros(env.action_size))
+
+
+def passive_policy(env: GaitEnv) -> Policy:
+    """No muscle excitation and no exo torque (action -1 for muscles, +1 for the exo: `GaitEnv._ctrl`)."""
+    action = -np.ones(env.action_size)
+    if "exo" in env.agent_actions:
+        action[env.agent_actions["exo"]] = 1.0
+    return constant_policy(action)
+
+
+POLICIES: dict[str, Callable[[GaitEnv], Policy]] = {"zero": zero_policy, "passive": passive_policy}
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedPolicy:
+    """A checkpoint's policy and the env config it was trained on."""
+
+    policy: Policy
+    env_config: EnvConfig
+    source: str
+
+
+def _unpack_loaded(loaded: Any) -> tuple[Policy | None, EnvConfig | None]:
+    """(policy, env config) from whatever `checkpoint.load_policy` returns: a (policy, config, ...)
+    sequence, or an object with `.policy` and `.env_config` (or `.config.env_config` / `.config.env`)."""
+    items = list(loaded) if isinstance(loaded, tuple | list) else []
+    candidates = items + [loaded]
+    policy = next((x for x in items if callable(x)), None)
+    if policy is None:
+        policy = getattr(loaded, "policy", None) or (loaded if callable(loaded) else None)
+    config = None
+    for obj in candidates:
+        for getter in (
+            lambda o: o,
+            lambda o: getattr(o, "env_config", None),
+            lambda o: getattr(getattr(o, "config", None), "env_config", None),
+            lambda o: getattr(getattr(o, "config", None), "env", None),
+        ):
+            value = getter(obj)
+            if isinstance(value, EnvConfig):
+                config = value
+                break
+        if config is not None:
+            break
+    return policy, config
+
+
+def load_checkpoint_policy(path) -> LoadedPolicy:
+    """The deterministic policy and stored `EnvConfig` of a checkpoint, via `mjx_gait.checkpoint.load_policy`
+    (imported here, so evaluation works without it)."""
+    try:
+        from mjx_gait import checkpoint
+    except ImportError as err:
+        raise RuntimeError(
+            f"loading {path} needs mjx_gait.checkpoint, which is not importable: {err}"
+        ) from err
+    policy, config = _unpack_loaded(checkpoint.load_policy(path))
+    if policy is None or config is None:
+        raise RuntimeError(
+            f"mjx_gait.checkpoint.load_policy({str(path)!r}) gave no (policy callable, EnvConfig) pair"
+        )
+    return LoadedPolicy(policy=policy, env_config=config, source=str(path))
+
+
+@struct.dataclass
+class EnvOutcome:
+    """Per-env results of one rollout (leading batch axes on every field)."""
+
+    metrics: metrics_lib.GaitMetrics  # NaN (valid False) where fell or diverged
+    fell: jax.Array  # [] bool: pelvis below min_pelvis_height at some sample
+    fall_time: jax.Array  # [] s after the reset of the first such sample; NaN if it never fell
+    diverged: jax.Array  # [] bool: the physics turned non-finite (the env froze)
+    speed: jax.Array  # [] m/s, pelvis x displacement over the steady-state window / its duration
+    distance: jax.Array  # [] m, pelvis x at the end minus at the first sample
+
+
+@struct.dataclass
+class PooledCurves:
+    """Curves of one condition pooled over the counted cycles of its valid envs (mean, population SD).
+
+    cycle_angles_* [2, 3, Pc] rad; stance_force_* [2, Ps] N; exo_torque_* [Pc] N m (right cycle) or None;
+    n_cycles [2] (cycles pooled per leg); exo_n [] (right cycles behind the exo curve)."""
+
+    cycle_angles_mean: jax.Array
+    cycle_angles_std: jax.Array
+    stance_force_mean: jax.Array
+    stance_force_std: jax.Array
+    n_cycles: jax.Array
+    exo_torque_mean: jax.Array | None = None
+    exo_torque_std: jax.Array | None = None
+    exo_n: jax.Array | None = None
+
+
+@struct.dataclass
+class DeviceSummary:
+    """`make_evaluator`'s output: outcome [M, B], curves [M], qpos [M, T, nq] of env 0 or None."""
+
+    outcome: EnvOutcome
+    curves: PooledCurves
+    qpos: jax.Array | None
+
+
+def _mask_invalid(tree, valid: jax.Array):
+    """NaN in every floating leaf where valid is False (valid broadcasts from the left)."""
+
+    def mask(x):
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            return x
+        v = valid.reshape(valid.shape + (1,) * (x.ndim - valid.ndim))
+        return jnp.where(v, x, jnp.nan)
+
+    return jax.tree.map(mask, tree)
+
+
+def pool_curves(mean: jax.Array, std: jax.Array, n: jax.Array):
+    """Device twin of `figures.pool_mean_std` over axis 0: per-env means and population SDs [B, ...] with
+    cycle counts n [B] or [B, 2] -> mean and SD of all pooled cycles; NaN where no cycle is left."""
+    n = n.reshape(n.shape + (1,) * (mean.ndim - n.ndim)).astype(mean.dtype)
+    w = jnp.where((n > 0) & jnp.isfinite(mean) & jnp.isfinite(std), n, 0.0)
+    m = jnp.where(w > 0, mean, 0.0)
+    s = jnp.where(w > 0, std, 0.0)
+    total = w.sum(axis=0)
+    pooled = (w * m).sum(axis=0) / total
+    # Two-pass form of E[x^2] - E[x]^2: no cancellation in float32 for large forces with small spread.
+    var = (w * (s**2 + (m - pooled) ** 2)).sum(axis=0) / total
+    return pooled, jnp.sqrt(var)
+
+
+def reduce_traces(
+    trace: Trace,
+    diverged: jax.Array,
+    *,
+    dt: float,
+    body_weight: float,
+    min_pelvis_height: float,
+    exo: bool,
+    config: metrics_lib.MetricsConfig,
+) -> tuple[EnvOutcome, PooledCurves]:
+    """Per-env gait metrics, falls and speed, and curves pooled over envs, from physics-rate traces.
+
+    trace: fields [B, N, ...] (N samples dt apart; `env.Trace` layout); diverged [B] bool."""
+    batch, n = trace.contact.shape[:2]
+    gait = metrics_lib.GaitTrace.create(
+        contact=trace.contact,
+        angles=trace.angles,
+        dt=jnp.full(batch, dt),
+        body_weight=jnp.full(batch, body_weight),
+    )
+    analysis = jax.vmap(functools.partial(metrics_lib.analyze_gait, config=config))(gait)
+    z, x = trace.pelvis_pos[..., 2], trace.pelvis_pos[..., 0]
+    below = z < min_pelvis_height
+    fell = below.any(axis=-1)
+    fall_time = jnp.where(fell, (jnp.argmax(below, axis=-1) + 1) * dt, jnp.nan)
+    start = min(math.ceil(config.steady_state_start / dt - 1e-6), n - 1)
+    window = (n - 1 - start) * dt
+    speed = (x[:, -1] - x[:, start]) / window if window > 0 else jnp.full(batch, jnp.nan)
+    valid = analysis.metrics.valid & ~fell & ~diverged
+    gm = _mask_invalid(analysis.metrics.replace(valid=valid), valid)
+    n_cycles = jnp.where(valid[:, None], gm.n_cycles, 0)
+    c = analysis.curves
+    ca_mean, ca_std = pool_curves(c.cycle_angles_mean, c.cycle_angles_std, n_cycles)
+    sf_mean, sf_std = pool_curves(c.stance_force_mean, c.stance_force_std, n_cycles)
+    curves = PooledCurves(
+        cycle_angles_mean=ca_mean,
+        cycle_angles_std=ca_std,
+        stance_force_mean=sf_mean,
+        stance_force_std=sf_std,
+        n_cycles=n_cycles.sum(axis=0),
+    )
+    if exo:
+        exo_avg = jax.vmap(functools.partial(metrics_lib.cycle_average, config=config, leg=1))(
+            gait, trace.exo_torque
+        )
+        exo_n = jnp.where(valid, exo_avg.n, 0)
+        e_mean, e_std = pool_curves(exo_avg.mean, exo_avg.std, exo_n)
+        curves = curves.replace(exo_torque_mean=e_mean, exo_torque_std=e_std, exo_n=exo_n.sum())
+    outcome = EnvOutcome(
+        metrics=gm,
+        fell=fell,
+        fall_time=fall_time,
+        diverged=diverged,
+        speed=speed,
+        distance=x[:, -1] - x[:, 0],
+    )
+    return outcome, curves
+
+
+@contextlib.contextmanager
+def _using_model(env: GaitEnv, sys_model):
+    """Trace env functions against another mjx.Model (e.g. a traced strength), as brax's
+    DomainRandomizationVmapWrapper does; the env's own model is restored afterwards."""
+    original = env.sys
+    env.sys = sys_model
+    try:
+        yield env
+    finally:
+        env.sys = original
+
+
+def make_evaluator(
+    env: GaitEnv,
+    policy: Policy,
+    n_steps: int,
+    metrics_config: metrics_lib.MetricsConfig = DEFAULT_METRICS,
+    record_frames: bool = False,
+    batch_models: bool = True,
+) -> Callable[..., DeviceSummary]:
+    """`run(alphas [M], keys [B]) -> DeviceSummary` (jit it), or `run(keys)` when batch_models is False
+    (the env's own model, M = 1). Env (m, b) walks `n_steps` control steps from `env.reset(keys[b])` at
+    right-leg strength alphas[m] (`env.with_strength`). record_frames adds env 0's qpos per control step."""
+    cfg = env.config
+    if cfg.n_substeps % cfg.record_every:
+        raise ValueError(
+            f"record_every={cfg.record_every} must divide the {cfg.n_substeps} substeps of a control step "
+            "for evenly spaced samples"
+        )
+    dt = cfg.record_every * cfg.sim_dt
+
+    def rollout(key):
+        state = env.reset(key)
+
+        def step(state, _):
+            action = jnp.asarray(policy(state.obs))
+            if action.shape != (env.action_size,):
+                raise ValueError(
+                    f"policy returned an action of shape {action.shape}, env needs ({env.action_size},)"
+                )
+            state, trace = env.step_with_trace(state, action)
+            frame = state.pipeline_state.qpos if record_frames else None
+            return state, (trace, state.metrics["nan"] > 0, frame)
+
+        _, (trace, nan, frames) = jax.lax.scan(step, state, None, length=n_steps)
+        trace = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), trace)  # [T, S, ...] -> [T * S, ...]
+        return trace, nan.any(), frames
+
+    def per_model(sys_model, keys):
+        with _using_model(env, sys_model):
+            trace, diverged, frames = jax.vmap(rollout)(keys)
+        outcome, curves = reduce_traces(
+            trace,
+            diverged,
+            dt=dt,
+            body_weight=env.body_weight,
+            min_pelvis_height=cfg.min_pelvis_height,
+            exo=cfg.exo,
+            config=metrics_config,
+        )
+        return DeviceSummary(outcome=outcome, curves=curves, qpos=None if frames is None else frames[0])
+
+    if not batch_models:
+        return lambda keys: jax.tree.map(lambda x: x[None], per_model(env.sys, keys))
+
+    def run(alphas, keys):
+        return jax.vmap(lambda a: per_model(env.with_strength(a), keys))(alphas)
+
+    return run
+
+
+_COMPILED: dict[tuple, Any] = {}
+_COMPILED_MAX = 4
+
+
+def clear_compiled() -> None:
+    """Forget the compiled rollouts that `evaluate` keeps for reuse."""
+    _COMPILED.clear()
+
+
+def _compile(env: GaitEnv, policy, n_steps, metrics_config, record_frames, args) -> tuple[Any, float, bool]:
+    """(compiled evaluator, compile seconds, whether it came from the in-process cache).
+
+    A GaitEnv is a pure function of its config, so compiled rollouts are kept per (env config, policy,
+    settings, argument shapes): evaluating again with other seeds, or the same config from another entry
+    point, skips tracing and compiling. (The persistent XLA cache cannot do this here: a second trace in
+    one process numbers jax's private functions differently, which changes the cache key.)"""
+    batch_models = len(args) == 2
+    key = (
+        env.config,
+        policy,
+        n_steps,
+        metrics_config,
+        record_frames,
+        batch_models,
+        tuple((a.shape, str(a.dtype)) for a in args),
+    )
+    try:
+        hash(key)
+    except TypeError:  # e.g. a policy object that is not hashable: compile without caching
+        key = None
+    if key is not None and key in _COMPILED:
+        return _COMPILED[key], 0.0, True
+    t0 = time.perf_counter()
+    fn = make_evaluator(env, policy, n_steps, metrics_config, record_frames, batch_models=batch_models)
+    compiled = jax.jit(fn).lower(*args).compile()
+    seconds = time.perf_counter() - t0
+    if key is not None:
+        while len(_COMPILED) >= _COMPILED_MAX:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[key] = compiled
+    return compiled, seconds, False
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalTiming:
+    """Wall-clock cost of one `evaluate` call; env_seconds_per_s excludes compilation (tracing, lowering and
+    XLA compilation: compile_s, 0 when the compiled rollout was reused, compile_cached)."""
+
+    compile_s: float
+    compile_cached: bool
+    run_s: float
+    env_seconds: float
+    env_seconds_per_s: float
+    batch: int
+    device: str
+
+
+@dataclasses.dataclass(frozen=True)
+class ConditionEvaluation:
+    """One condition's evaluation on the host. per_env: every `GaitMetrics` field plus fell, fall_time,
+    diverged, speed, distance and seed, each [B, ...] (NaN metrics where invalid). curves: `PooledCurves`
+    as numpy. qpos: env 0's qpos [T, nq] at the control rate, or None."""
+
+    result: figures.ConditionResult
+    per_env: dict[str, np.ndarray]
+    curves: PooledCurves
+    qpos: np.ndarray | None = None
+    source: str = ""
+
+    @property
+    def condition(self) -> Condition:
+        return self.result.condition
+
+    @property
+    def n_fallen(self) -> int:
+        return int(self.per_env["fell"].sum())
+
+    @property
+    def fall_rate(self) -> float:
+        return float(self.per_env["fell"].mean())
+
+    def summary(self) -> dict[str, Any]:
+        """The `ConditionResult` as a dict plus falls, divergence and speed; JSON-ready (NaN -> None)."""
+        fell = self.per_env["fell"].astype(bool)
+        fall_time = self.per_env["fall_time"][fell]
+        out = self.result.to_dict()
+        out.update(
+            source=self.source,
+            fall_rate=self.fall_rate,
+            n_fallen=self.n_fallen,
+            n_diverged=int(self.per_env["diverged"].sum()),
+            fall_time_mean=float(fall_time.mean()) if fell.any() else None,
+            fall_time_min=float(fall_time.min()) if fell.any() else None,
+            distance_mean=float(np.mean(self.per_env["distance"])),
+            seeds=sorted({int(s) for s in self.per_env["seed"]}),
+        )
+        return _json_safe(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """The result of `evaluate`: one `ConditionEvaluation` per strength level, timing and settings."""
+
+    conditions: tuple[ConditionEvaluation, ...]
+    timing: EvalTiming
+    env_config: EnvConfig
+    metrics_config: metrics_lib.MetricsConfig
+    n_envs: int
+    seconds: float
+    seeds: tuple[int, ...]
+    source: str = ""
+    mj_model: Any = dataclasses.field(default=None, repr=False, compare=False)
+
+    @property
+    def results(self) -> list[figures.ConditionResult]:
+        return [c.result for c in self.conditions]
+
+    def settings(self) -> dict[str, Any]:
+        return _json_safe(
+            dict(
+                source=self.source,
+                n_envs=self.n_envs,
+                seconds=self.seconds,
+                seeds=list(self.seeds),
+                conditions=[c.condition.label for c in self.conditions],
+                env_config=dataclasses.asdict(self.env_config),
+                metrics_config=dataclasses.asdict(self.metrics_config),
+                timing=dataclasses.asdict(self.timing),
+            )
+        )
+
+
+def _json_safe(value):
+    """Numpy -> Python, NaN / inf -> None, anything else unknown -> str (strict JSON)."""
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, bool | int | str):
+        return value
+    return str(value)
+
+
+def _nan_mean_sd(x: np.ndarray, keep: np.ndarray):
+    """nanmean / population nanstd over axis 0 of the rows in keep (as `figures.summarize_condition`)."""
+    x = np.asarray(x, float)[keep]
+    if x.shape[0] == 0:
+        nan = np.full(x.shape[1:], np.nan)
+        return nan, nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(x, axis=0), np.nanstd(x, axis=0)
+
+
+def condition_result(condition: Condition, per_env: Mapping[str, np.ndarray], curves: PooledCurves):
+    """`figures.ConditionResult` from per-env values [B, ...] (`GaitMetrics` fields, valid, speed) and
+    curves already pooled over envs; the same numbers as `figures.summarize_condition` on per-env curves."""
+    valid = np.asarray(per_env["valid"], bool)
+    stats = {name: _nan_mean_sd(per_env[name], valid) for name in figures.METRIC_FIELDS}
+    n_cycles = np.where(valid[:, None], per_env["n_cycles"], 0.0)
+    peak_mean, peak_sd = figures.pool_mean_std(
+        per_env["peak_force_mean"], per_env["peak_force_std"], n_cycles
+    )
+    speed_mean, speed_sd = _nan_mean_sd(per_env["speed"], valid)
+    f = lambda x: None if x is None else np.asarray(x, float)  # noqa: E731
+    return figures.ConditionResult(
+        condition=condition,
+        n_envs=int(valid.shape[0]),
+        n_valid=int(valid.sum()),
+        metrics={k: v[0] for k, v in stats.items()},
+        metrics_sd={k: v[1] for k, v in stats.items()},
+        peak_force_mean=peak_mean,
+        peak_force_sd=peak_sd,
+        n_cycles=n_cycles.sum(axis=0),
+        cycle_angles_mean=f(curves.cycle_angles_mean),
+        cycle_angles_sd=f(curves.cycle_angles_std),
+        stance_force_mean=f(curves.stance_force_mean),
+        stance_force_sd=f(curves.stance_force_std),
+        exo_torque_mean=f(curves.exo_torque_mean),
+        exo_torque_sd=f(curves.exo_torque_std),
+        speed=float(speed_mean),
+        speed_sd=float(speed_sd),
+    )
+
+
+def merge_conditions(evals: Sequence[ConditionEvaluation]) -> ConditionEvaluation:
+    """Pool evaluations of one condition (e.g. checkpoints of several training seeds): per-env values are
+    concatenated, curves pooled exactly over all cycles."""
+    evals = list(evals)
+    if len({e.condition for e in evals}) != 1:
+        raise ValueError(f"cannot merge different conditions {sorted({e.condition.label for e in evals})}")
+    if len(evals) == 1:
+        return evals[0]
+    per_env = {k: np.concatenate([e.per_env[k] for e in evals]) for k in evals[0].per_env}
+    stack = lambda name: np.stack([np.asarray(getattr(e.curves, name), float) for e in evals])  # noqa: E731
+    n = stack("n_cycles")
+    ca = figures.pool_mean_std(stack("cycle_angles_mean"), stack("cycle_angles_std"), n)
+    sf = figures.pool_mean_std(stack("stance_force_mean"), stack("stance_force_std"), n)
+    curves = PooledCurves(ca[0], ca[1], sf[0], sf[1], n.sum(axis=0))
+    if all(e.curves.exo_torque_mean is not None for e in evals):
+        exo_n = stack("exo_n")
+        ex = figures.pool_mean_std(stack("exo_torque_mean"), stack("exo_torque_std"), exo_n)
+        curves = curves.replace(exo_torque_mean=ex[0], exo_torque_std=ex[1], exo_n=exo_n.sum())
+    return ConditionEvaluation(
+        result=condition_result(evals[0].condition, per_env, curves),
+        per_env=per_env,
+        curves=curves,
+        qpos=next((e.qpos for e in evals if e.qpos is not None), None),
+        source=" + ".join(e.source for e in evals),
+    )
+
+
+def _check_alphas(alphas) -> np.ndarray:
+    alphas = np.atleast_1d(np.asarray(alphas, float))
+    if alphas.ndim != 1 or alphas.size == 0:
+        raise ValueError(f"alphas must be a non-empty 1-D sequence, got shape {alphas.shape}")
+    bad = alphas[~((alphas > 0.0) & (alphas <= 1.0))]
+    if bad.size:
+        raise ValueError(f"every alpha must be in (0, 1], got {bad.tolist()}")
+    return alphas
+
+
+def evaluate(
+    policy: Policy,
+    env_config: EnvConfig | GaitEnv,
+    n_envs: int,
+    seconds: float,
+    *,
+    alphas=None,
+    seed: int | Sequence[int] = 0,
+    metrics_config: metrics_lib.MetricsConfig = DEFAULT_METRICS,
+    condition: Condition | None = None,
+    record_frames: bool = False,
+    source: str = "",
+) -> Evaluation:
+    """Deterministic rollouts of `n_envs` envs per seed (and per alpha) in one jit(vmap) call on the device.
+
+    Args:
+      policy: `policy(obs_dict) -> action [action_size]`, jit-traceable.
+      env_config: the env (its config, or a built `GaitEnv`).
+      n_envs: envs per seed and alpha; each starts at a random phase of the reference gait.
+      seconds: simulated time per env (rounded to control steps).
+      alphas: right-leg strengths [M] evaluated in the same call (batched model parameter); None evaluates
+        the env's own model as `condition` (default: the config's alpha and exo).
+      seed: one seed or several; envs of all seeds are pooled (B = n_envs * len(seeds)).
+      metrics_config: gait-event and steady-state settings.
+      record_frames: keep env 0's qpos at the control rate (for `render.render_video`).
+    Returns:
+      An `Evaluation` with one `ConditionEvaluation` per alpha (metrics, falls, speed, pooled curves) and
+      its timing (compile time apart from env-seconds simulated per wall-clock second).
+    """
+    env = env_config if isinstance(env_config, GaitEnv) else GaitEnv(env_config)
+    cfg = env.config
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+    try:
+        ok = not isinstance(seconds, bool) and math.isfinite(float(seconds)) and float(seconds) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"seconds must be a positive number, got {seconds!r}")
+    n_steps = max(1, round(seconds / cfg.ctrl_dt))
+    seeds = (int(seed),) if np.ndim(seed) == 0 else tuple(int(s) for s in seed)
+    if not seeds:
+        raise ValueError("need at least one seed")
+    keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(s), n_envs) for s in seeds])
+    if alphas is None:
+        if condition is None:
+            if not isinstance(cfg.alpha, float | int):
+                raise ValueError("a per-muscle alpha needs an explicit `condition` label")
+            condition = Condition(float(cfg.alpha), cfg.exo)
+        conditions = [condition]
+        args = (keys,)
+    else:
+        alpha_values = _check_alphas(alphas)
+        conditions = [Condition(a, cfg.exo) for a in alpha_values]
+        args = (jnp.asarray(alpha_values, jnp.float32), keys)
+
+    compiled, compile_s, cached = _compile(env, policy, n_steps, metrics_config, record_frames, args)
+    t0 = time.perf_counter()
+    summary = jax.block_until_ready(compiled(*args))
+    run_s = time.perf_counter() - t0
+    summary = jax.device_get(summary)
+    env_seconds = len(conditions) * len(keys) * n_steps * cfg.ctrl_dt
+    timing = EvalTiming(
+        compile_s=compile_s,
+        compile_cached=cached,
+        run_s=run_s,
+        env_seconds=env_seconds,
+        env_seconds_per_s=env_seconds / max(run_s, 1e-9),
+        batch=len(conditions) * len(keys),
+        device=f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
+    )
+    seed_of_env = np.repeat(np.asarray(seeds), n_envs)
+    results = []
+    for m, cond in enumerate(conditions):
+        out = jax.tree.map(lambda x, m=m: np.asarray(x[m]), summary.outcome)
+        per_env = {f.name: getattr(out.metrics, f.name) for f in dataclasses.fields(out.metrics)}
+        per_env.update(
+            fell=out.fell,
+            fall_time=out.fall_time,
+            diverged=out.diverged,
+            speed=out.speed,
+            distance=out.distance,
+            seed=seed_of_env,
+        )
+        curves = jax.tree.map(lambda x, m=m: np.asarray(x[m]), summary.curves)
+        qpos = None if summary.qpos is None else np.asarray(summary.qpos[m])
+        results.append(
+            ConditionEvaluation(condition_result(cond, per_env, curves), per_env, curves, qpos, source)
+        )
+    return Evaluation(
+        conditions=tuple(results),
+        timing=timing,
+        env_config=cfg,
+        metrics_config=metrics_config,
+        n_envs=int(n_envs),
+        seconds=n_steps * cfg.ctrl_dt,
+        seeds=seeds,
+        source=source,
+        mj_model=env.mj_model,
+    )
+
+
+def _file_label(condition: Condition) -> str:
+    return re.sub(r"[^0-9A-Za-z.]+", "_", condition.label)
+
+
+def _figure_set(conditions: Sequence[ConditionEvaluation]) -> list[ConditionEvaluation]:
+    """Unassisted conditions for Figs. 2-3, strongest first: the paper's alphas where any is present (a
+    sweep has many), else all of them."""
+    plain = sorted((c for c in conditions if not c.condition.exo), key=lambda c: -c.condition.alpha)
+    in_paper = [c for c in plain if c.condition in paper.TABLE1]
+    return in_paper or plain
+
+
+def write_results(
+    evaluations: Evaluation | Sequence[Evaluation],
+    out_dir,
+    *,
+    sweep: bool = False,
+    video: bool = False,
+    dpi: int = 150,
+) -> dict[str, Path]:
+    """Write an evaluation folder; returns {name: path} of what was written.
+
+    results.json (settings, timing and every condition's metrics: mean and SD over envs and seeds, falls,
+    speed; strict JSON, NaN as null), conditions.json (`figures.load_results` format), per_env.npz, Table 1
+    (table1.md, table1.csv with the paper's values), fig2_joint_angles.png and fig3_stance_force.png (the
+    unassisted conditions), fig4_exo_comparison.png (alpha 0.5 with and without exo, if both present),
+    fig5_exo_torque*.png (each exo condition), alpha_sweep.png (if sweep) and videos (if video and frames
+    were recorded; skipped with a log message where no renderer works). Conditions evaluated more than once
+    (several checkpoints) are pooled with `merge_conditions`."""
+    evaluations = [evaluations] if isinstance(evaluations, Evaluation) else list(evaluations)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    groups: dict[Condition, list[ConditionEvaluation]] = {}
+    models: dict[Condition, Any] = {}
+    for ev in evaluations:
+        for c in ev.conditions:
+            groups.setdefault(c.condition, []).append(c)
+            models.setdefault(c.condition, ev.mj_model)
+    order = sorted(groups, key=lambda c: (c.exo, -c.alpha))
+    merged = [merge_conditions(groups[c]) for c in order]
+    results = [c.result for c in merged]
+    written: dict[str, Path] = {}
+
+    doc = {"evaluations": [ev.settings() for ev in evaluations], "conditions": [c.summary() for c in merged]}
+    written["results.json"] = out / "results.json"
+    written["results.json"].write_text(json.dumps(doc, indent=1, allow_nan=False))
+    written["conditions.json"] = figures.save_results(results, out / "conditions.json")
+    arrays = {f"{c.condition.label}/{k}": np.asarray(v) for c in merged for k, v in c.per_env.items()}
+    written["per_env.npz"] = out / "per_env.npz"
+    np.savez_compressed(written["per_env.npz"], **arrays)
+    written["table1.md"], written["table1.csv"] = figures.write_table1(results, out)
+
+    with warnings.catch_warnings():
+        # Conditions with no valid env plot as empty (all-NaN) curves.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        fig_set = _figure_set(merged)
+        if fig_set:
+            figures.plot_joint_angles([c.result for c in fig_set], out / "fig2_joint_angles.png", dpi)
+            figures.plot_stance_force([c.result for c in fig_set], out / "fig3_stance_force.png", dpi)
+            written["fig2"] = out / "fig2_joint_angles.png"
+            written["fig3"] = out / "fig3_stance_force.png"
+        by_cond = {c.condition: c for c in merged}
+        without, with_exo = by_cond.get(Condition(0.5)), by_cond.get(Condition(0.5, exo=True))
+        if without is not None and with_exo is not None:
+            written["fig4"] = out / "fig4_exo_comparison.png"
+            figures.plot_exo_comparison(without.result, with_exo.result, written["fig4"], dpi)
+        exo_conds = [c for c in merged if c.condition.exo and c.result.exo_torque_mean is not None]
+        for c in exo_conds:
+            suffix = "" if len(exo_conds) == 1 else f"_{_file_label(c.condition)}"
+            name = f"fig5_exo_torque{suffix}.png"
+            written[f"fig5:{c.condition.label}"] = out / name
+            figures.plot_exo_torque(c.result, out / name, dpi)
+        if sweep:
+            written["alpha_sweep"] = out / "alpha_sweep.png"
+            figures.plot_alpha_sweep(results, written["alpha_sweep"], dpi)
+
+    if video:
+        from mjx_gait import render
+
+        fps = 1.0 / evaluations[0].env_config.ctrl_dt
+        for c in fig_set + [c for c in merged if c.condition.exo]:
+            if c.qpos is None or models.get(c.condition) is None:
+                log.warning("no video for %s: no frames (evaluate(..., record_frames=True))", c.condition)
+                continue
+            name = f"video_{_file_label(c.condition)}.mp4"
+            path = render.render_video(models[c.condition], c.qpos, out / name, fps=fps)
+            if path is not None:
+                written[f"video:{c.condition.label}"] = path
+    return written
+
+
+def parse_sweep(spec: str) -> np.ndarray:
+    """ "START:STOP:STEP" -> alphas as `np.arange` (STOP excluded), e.g. "1.0:0.2:-0.05" -> 1.0 ... 0.25.
+    A positive STEP with START > STOP is read as descending. Raises ValueError naming the spec."""
+    parts = spec.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        start, stop, step = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--sweep {spec!r}: expected START:STOP:STEP, e.g. 1.0:0.2:-0.05") from None
+    if not all(math.isfinite(v) for v in (start, stop, step)) or step == 0:
+        raise ValueError(f"--sweep {spec!r}: START, STOP and STEP must be finite and STEP non-zero")
+    if (stop - start) * step < 0:
+        step = -step
+    count = math.ceil((stop - start) / step - 1e-9)
+    if count < 1:
+        raise ValueError(f"--sweep {spec!r} is empty")
+    alphas = np.round(start + step * np.arange(count), 6)
+    if not np.all((alphas > 0) & (alphas <= 1)):
+        raise ValueError(f"--sweep {spec!r}: every alpha must be in (0, 1], got {alphas.tolist()}")
+    return alphas
+
+
+def _parser() -> argparse.ArgumentParser:
+    defaults = metrics_lib.MetricsConfig()
+    p = argparse.ArgumentParser(
+        prog="python -m mjx_gait.evaluate",
+        description="Evaluate gait policies (batched, deterministic); write Table 1 and Figs. 2-5.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", nargs="+", metavar="PATH", help="checkpoints (mjx_gait.checkpoint)")
+    src.add_argument("--policy", choices=sorted(POLICIES), help="a built-in policy instead of a checkpoint")
+    p.add_argument(
+        "--condition",
+        nargs="+",
+        metavar="LABEL",
+        help="condition labels such as alpha=0.50 or alpha=0.50+exo: one per checkpoint (default: its stored "
+        "config), or the conditions to run --policy on (default alpha=1.00)",
+    )
+    p.add_argument("--output-dir", required=True, type=Path)
+    p.add_argument("--n-envs", type=int, default=32, help="envs per seed and condition (default 32)")
+    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per env (default 10)")
+    p.add_argument(
+        "--steady-state",
+        type=float,
+        default=defaults.steady_state_start,
+        help=f"s; gait cycles before this are transient (default {defaults.steady_state_start})",
+    )
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (envs are pooled)")
+    p.add_argument(
+        "--sweep",
+        metavar="START:STOP:STEP",
+        help="evaluate every source at these right-leg strengths in one call, e.g. 1.0:0.2:-0.05",
+    )
+    p.add_argument("--video", action="store_true", help="render env 0 of each condition (EGL or OSMesa)")
+    p.add_argument("--impl", choices=IMPLS, help="MJX implementation (default: the stored config's)")
+    return p
+
+
+def _sources(args, parser) -> list[tuple[Policy | str, EnvConfig, Condition | None, str]]:
+    """(policy or built-in name, env config, condition or None, source label) per evaluation."""
+    labels = None
+    if args.condition:
+        try:
+            labels = [Condition.parse(c) for c in args.condition]
+        except ValueError as err:
+            parser.error(f"--condition: {err}")
+    if args.policy:
+        labels = labels or [Condition(1.0)]
+        source = f"policy={args.policy}"
+        return [(args.policy, EnvConfig(exo=c.exo, alpha=c.alpha), c, source) for c in labels]
+    if labels is not None and len(labels) != len(args.checkpoint):
+        parser.error(f"--condition: got {len(labels)} labels for {len(args.checkpoint)} checkpoints")
+    for path in args.checkpoint:
+        if not Path(path).exists():
+            parser.error(f"--checkpoint {path}: no such file or directory")
+    out = []
+    for i, path in enumerate(args.checkpoint):
+        try:
+            loaded = load_checkpoint_policy(path)
+        except Exception as err:  # noqa: BLE001 - any loader failure is a bad checkpoint argument
+            parser.error(f"--checkpoint {path}: cannot load it ({type(err).__name__}: {err})")
+        label = labels[i] if labels else None
+        if label is not None and label.exo != loaded.env_config.exo:
+            parser.error(f"--condition {label.label}: {path} was trained with exo={loaded.env_config.exo}")
+        out.append((loaded.policy, loaded.env_config, label, str(path)))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point (`python -m mjx_gait.evaluate --help`). Bad arguments exit with status 2."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.n_envs < 1:
+        parser.error(f"--n-envs {args.n_envs}: must be a positive integer")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        parser.error(f"--seconds {args.seconds}: must be a positive number")
+    if not (math.isfinite(args.steady_state) and 0 <= args.steady_state < args.seconds):
+        parser.error(f"--steady-state {args.steady_state}: must be >= 0 and below --seconds {args.seconds}")
+    alphas = None
+    if args.sweep is not None:
+        try:
+            alphas = parse_sweep(args.sweep)
+        except ValueError as err:
+            parser.error(str(err))
+    sources = _sources(args, parser)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    metrics_config = metrics_lib.MetricsConfig(steady_state_start=args.steady_state)
+
+    evaluations = []
+    for policy, env_config, label, source in sources:
+        if args.impl:
+            env_config = dataclasses.replace(env_config, impl=args.impl)
+        env = GaitEnv(env_config)
+        if isinstance(policy, str):
+            policy = POLICIES[policy](env)
+        run_alphas, condition = alphas, label
+        if alphas is None and label is not None and label.alpha != env_config.alpha:
+            run_alphas = [label.alpha]  # evaluate the checkpoint at the label's strength
+        try:
+            ev = evaluate(
+                policy,
+                env,
+                args.n_envs,
+                args.seconds,
+                alphas=run_alphas,
+                seed=args.seed,
+                metrics_config=metrics_config,
+                condition=condition,
+                record_frames=args.video,
+                source=source,
+            )
+        except ValueError as err:
+            parser.error(f"{source}: {err}")
+        t = ev.timing
+        for c in ev.conditions:
+            print(
+                f"{source} {c.condition.label}: {c.result.n_valid}/{c.result.n_envs} valid, "
+                f"fall rate {c.fall_rate:.2f}, speed {c.result.speed}"
+            )
+        print(json.dumps({"source": source, **dataclasses.asdict(t)}))
+        evaluations.append(ev)
+    written = write_results(evaluations, args.output_dir, sweep=alphas is not None, video=args.video)
+    print(f"wrote {len(written)} files to {args.output_dir}")
+    return 0
+
+
+__all__ = [
+    "POLICIES",
+    "ConditionEvaluation",
+    "ConstantPolicy",
+    "DeviceSummary",
+    "EnvOutcome",
+    "EvalTiming",
+    "Evaluation",
+    "LoadedPolicy",
+    "Policy",
+    "PooledCurves",
+    "clear_compiled",
+    "condition_result",
+    "constant_policy",
+    "evaluate",
+    "load_checkpoint_policy",
+    "main",
+    "make_evaluator",
+    "merge_conditions",
+    "parse_sweep",
+    "passive_policy",
+    "pool_curves",
+    "reduce_traces",
+    "write_results",
+    "zero_policy",
+]
+
+if __name__ == "__main__":
+    sys.exit(main())

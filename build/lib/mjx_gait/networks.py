@@ -1,0 +1,182 @@
+"""Actor and critic networks for multi-agent PPO: one Gaussian actor per agent, one centralized critic.
+
+References: Brax `brax/training/agents/ppo/networks.py` (init/apply pairs, `brax.training.networks.MLP`);
+SB3 `ActorCriticPolicy` / `DiagGaussianDistribution` and MyoAssist `rl_train/train/policies/rl_agent_exo.py`
+(tanh MLPs, tanh-bounded action mean, state-independent log-std, clipped Gaussian actions).
+
+Action distribution: a *clipped* Gaussian, as in SB3 PPO (which MyoAssist, the paper's framework, uses).
+The raw sample `u ~ N(mean, exp(log_std))` is what PPO stores and scores (`gaussian_log_prob(u)`, and
+the entropy is the analytic Gaussian entropy); the env receives `clip(u, -1, 1)`. Brax's tanh-squashed
+Gaussian would need a sampled entropy estimate and a Jacobian term, and would change the behaviour of a
+policy trained with SB3-style settings (log-std 0 at init, tanh-bounded mean), so we follow SB3.
+"""
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.training.networks import MLP
+from flax import linen
+
+Params = dict
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "tanh": linen.tanh,
+    "relu": linen.relu,
+    "elu": linen.elu,
+    "swish": linen.swish,
+    "gelu": linen.gelu,
+}
+
+# Reserved top-level key of the params dict for the shared critic; every other key is an agent name.
+CRITIC = "critic"
+
+_LOG_2PI_E = float(np.log(2.0 * np.pi * np.e))
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+class GaussianActor(linen.Module):
+    """MLP action mean plus a state-independent learnable log-std (SB3 `DiagGaussianDistribution`).
+
+    `__call__(obs[..., obs_dim]) -> (mean[..., action_size], log_std[action_size])`.
+    """
+
+    action_size: int
+    hidden_sizes: Sequence[int]
+    activation: str = "tanh"
+    log_std_init: float = 0.0
+    # MyoAssist ends the actor MLP with tanh so the mean lies in the action range [-1, 1].
+    squash_mean: bool = True
+
+    @linen.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        # SB3's orthogonal init: gain sqrt(2) for hidden layers, 0.01 for the action head.
+        mean = MLP(
+            layer_sizes=(*self.hidden_sizes, self.action_size),
+            activation=ACTIVATIONS[self.activation],
+            kernel_init=linen.initializers.orthogonal(np.sqrt(2.0)),
+            output_kernel_init=linen.initializers.orthogonal(0.01),
+            name="mlp",
+        )(obs)
+        if self.squash_mean:
+            mean = jnp.tanh(mean)
+        log_std = self.param("log_std", linen.initializers.constant(self.log_std_init), (self.action_size,))
+        return mean, log_std
+
+
+class Critic(linen.Module):
+    """MLP state value: `__call__(obs[..., obs_dim]) -> value[...]`."""
+
+    hidden_sizes: Sequence[int]
+    activation: str = "tanh"
+
+    @linen.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        value = MLP(
+            layer_sizes=(*self.hidden_sizes, 1),
+            activation=ACTIVATIONS[self.activation],
+            kernel_init=linen.initializers.orthogonal(np.sqrt(2.0)),
+            output_kernel_init=linen.initializers.orthogonal(1.0),
+            name="mlp",
+        )(obs)
+        return value[..., 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Network:
+    """An (init, apply) pair: `init(rng) -> params`, `apply(params, obs) -> output`."""
+
+    init: Callable[[jax.Array], Params]
+    apply: Callable[[Params, jax.Array], object]
+
+
+@dataclasses.dataclass(frozen=True)
+class PPONetworks:
+    """One actor per agent and the shared critic.
+
+    `actors[name].apply(params, obs[..., policy_obs_size]) -> (mean[..., a], log_std[a])`;
+    `critic.apply(params, obs[..., value_obs_size]) -> value[...]`.
+    """
+
+    actors: Mapping[str, Network]
+    critic: Network
+
+    @property
+    def agent_names(self) -> tuple[str, ...]:
+        return tuple(self.actors)
+
+    def init(self, rng: jax.Array) -> Params:
+        """Fresh params `{agent: actor params, ..., "critic": critic params}`; one key per network."""
+        keys = jax.random.split(rng, len(self.actors) + 1)
+        params = {
+            name: actor.init(key) for (name, actor), key in zip(self.actors.items(), keys[:-1], strict=True)
+        }
+        params[CRITIC] = self.critic.init(keys[-1])
+        return params
+
+
+def _make_network(module: linen.Module, obs_size: int) -> Network:
+    dummy_obs = jnp.zeros((1, obs_size))
+    return Network(init=lambda rng: module.init(rng, dummy_obs), apply=module.apply)
+
+
+def make_ppo_networks(
+    policy_obs_size: int,
+    value_obs_size: int,
+    agent_action_sizes: Mapping[str, int],
+    actor_hidden_sizes: Mapping[str, Sequence[int]],
+    critic_hidden_sizes: Sequence[int],
+    activation: str = "tanh",
+    log_std_init: float = 0.0,
+    squash_mean: bool = True,
+) -> PPONetworks:
+    """Build one `GaussianActor` per agent (all reading the same policy observation) and one critic."""
+    if CRITIC in agent_action_sizes:
+        raise ValueError(f"agent name {CRITIC!r} is reserved for the shared critic; rename that agent")
+    missing = [name for name in agent_action_sizes if name not in actor_hidden_sizes]
+    if missing:
+        raise ValueError(
+            f"no actor_hidden_sizes for agent(s) {missing}; given for {sorted(actor_hidden_sizes)}"
+        )
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation={activation!r}; allowed: {sorted(ACTIVATIONS)}")
+    actors = {
+        name: _make_network(
+            GaussianActor(
+                action_size=int(size),
+                hidden_sizes=tuple(actor_hidden_sizes[name]),
+                activation=activation,
+                log_std_init=log_std_init,
+                squash_mean=squash_mean,
+            ),
+            policy_obs_size,
+        )
+        for name, size in agent_action_sizes.items()
+    }
+    critic = _make_network(
+        Critic(hidden_sizes=tuple(critic_hidden_sizes), activation=activation), value_obs_size
+    )
+    return PPONetworks(actors=actors, critic=critic)
+
+
+def gaussian_sample(rng: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Raw (unclipped) sample `u = mean + exp(log_std) * eps`, shape of `mean`."""
+    return mean + jnp.exp(log_std) * jax.random.normal(rng, mean.shape, mean.dtype)
+
+
+def gaussian_log_prob(raw_action: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Diagonal Gaussian log-density of the raw action, summed over the last axis: `[...]`."""
+    z = (raw_action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
+
+
+def gaussian_entropy(log_std: jax.Array) -> jax.Array:
+    """Diagonal Gaussian entropy summed over the last axis (state-independent std: a scalar)."""
+    return jnp.sum(log_std + 0.5 * _LOG_2PI_E, axis=-1)
+
+
+def postprocess_action(raw_action: jax.Array) -> jax.Array:
+    """The action the env receives: the raw Gaussian sample clipped to [-1, 1] (SB3 behaviour)."""
+    return jnp.clip(raw_action, -1.0, 1.0)

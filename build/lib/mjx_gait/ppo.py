@@ -1,0 +1,724 @@
+"""Multi-agent PPO (one actor per agent, one centralized critic) as pure, jit- and vmap-able functions.
+
+References: Brax `brax/training/agents/ppo/train.py` (TrainingState, env wrappers, running statistics);
+PureJaxRL `purejaxrl/ppo.py` (`make_train`, the whole iteration as nested `lax.scan`s); JaxMARL MAPPO
+(centralized critic); SB3 `stable_baselines3/ppo/ppo.py`, which MyoAssist (the paper's framework) runs.
+
+`make_ppo(env, config) -> (init_fn, update_fn)`; `update_fn` is one jit-compiled training iteration:
+rollout (`lax.scan` over env steps), GAE, then epochs x minibatches (nested `lax.scan`).
+
+Choices, and where they differ from SB3 / MyoAssist:
+- Each agent has its own clipped surrogate on its own log-prob ratio, all with the same advantages from
+  the shared critic (the brief's reading of paper eq. 1 with r_h = r_e, beta = 1). MyoAssist builds the
+  agents into one SB3 policy whose ratio is over the joint (concatenated) action.
+- One optimizer (Adam, eps 1e-5 as SB3's `ActorCriticPolicy`) over all networks, with one global-norm
+  gradient clip over all of them: this is SB3's `clip_grad_norm_(policy.parameters())` and keeps a
+  freshly added exo actor on the same step-size budget as the rest. Adam's state is rebuilt at init,
+  also when networks are transferred.
+- Truncated episodes are bootstrapped with V(pre-reset observation) (SB3's `terminal_observation`);
+  `FinalObservationWrapper` keeps that observation, which brax's `AutoResetWrapper` overwrites.
+- Observations are normalized with brax's running statistics (mean/std per obs key, clipped to
+  +-`obs_clip`). A rollout is collected and then trained on with the statistics from before it, so the
+  first PPO ratio is exactly 1; the statistics are updated from the rollout's raw observations after.
+  SB3 needs `VecNormalize` for this; MyoAssist does not normalize.
+- No `target_kl` early stopping (data-dependent loop lengths do not fit one compiled scan); approx-KL is
+  logged per agent instead.
+- The rollout buffer is shuffled per epoch over all `num_envs * unroll_length` samples, as SB3.
+"""
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.envs.base import Env, State, Wrapper
+from brax.envs.wrappers import training as brax_training
+from brax.training.acme import running_statistics
+from brax.training.types import UInt64
+
+from mjx_gait import losses, networks
+
+Metrics = dict[str, jax.Array]
+
+
+def _default_actor_hidden_sizes() -> dict[str, tuple[int, ...]]:
+    # MyoAssist's `net_arch` for the separated-network human-exo policy.
+    return {"human": (64, 64), "exo": (32, 8)}
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters. Defaults are the paper's (SB3 defaults where the paper is silent)."""
+
+    num_timesteps: int = 400_000_000
+    """Env steps of a whole run (paper: 4e8); sets `num_iterations` and the learning-rate decay horizon."""
+    num_envs: int = 32
+    """Parallel environments (paper: 32). Under data parallelism, the global count over all devices."""
+    unroll_length: int = 2048
+    """Env steps per env per rollout (SB3 `n_steps`; paper: 2048)."""
+    minibatch_size: int = 16384
+    """Samples per gradient step (SB3 `batch_size`; paper: 16384, i.e. 4 minibatches of 2048 x 32)."""
+    num_epochs: int = 20
+    """Passes over each rollout (SB3 `n_epochs`; paper: 20)."""
+    episode_length: int = 1000
+    """Time limit in env steps, applied by brax's EpisodeWrapper (MyoAssist `custom_max_episode_steps`)."""
+    action_repeat: int = 1
+    """Env steps per policy step (brax EpisodeWrapper)."""
+    gamma: float = 0.99
+    """Discount, 0 < gamma <= 1 (paper: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda, 0 <= lambda <= 1 (paper: 0.95)."""
+    learning_rate: float = 5e-5
+    """Adam step size (paper: 5e-5)."""
+    anneal_learning_rate: bool = False
+    """Decay the learning rate linearly to 0 over `num_iterations` (SB3 default: constant)."""
+    adam_eps: float = 1e-5
+    """Adam epsilon (SB3 `ActorCriticPolicy` uses 1e-5)."""
+    max_grad_norm: float | None = 0.5
+    """Global-norm gradient clip over all networks; None disables it (SB3 default 0.5)."""
+    clip_epsilon: float = 0.15
+    """PPO ratio clip range (paper: 0.15)."""
+    value_clip_epsilon: float | None = None
+    """Clip range of the value prediction around its rollout value, SB3 `clip_range_vf`; None disables it."""
+    entropy_coef: float = 0.0
+    """Entropy bonus weight per agent (SB3 `ent_coef` default 0)."""
+    value_coef: float = 0.5
+    """Value loss weight (SB3 `vf_coef` default 0.5)."""
+    normalize_advantages: bool = True
+    """Normalize advantages per minibatch (SB3 default), once for all agents."""
+    reward_scaling: float = 1.0
+    """Multiplier on rewards before GAE."""
+    normalize_observations: bool = True
+    """Running mean/std normalization of the policy and critic observations."""
+    obs_clip: float | None = 10.0
+    """Normalized observations are clipped to +-obs_clip (SB3 VecNormalize default 10); None: no clip."""
+    policy_obs_key: str = "state"
+    """Key of `state.obs` that every actor reads (the paper's shared 65-D observation)."""
+    value_obs_key: str = "critic"
+    """Key of `state.obs` that the centralized critic reads."""
+    actor_hidden_sizes: Mapping[str, tuple[int, ...]] = dataclasses.field(
+        default_factory=_default_actor_hidden_sizes
+    )
+    """Hidden layer widths per agent name (MyoAssist: human (64, 64), exo (32, 8))."""
+    critic_hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the critic (MyoAssist: (64, 64))."""
+    activation: str = "tanh"
+    """Hidden activation of every network: one of networks.ACTIVATIONS (SB3/MyoAssist: tanh)."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of every actor (SB3/MyoAssist: 0)."""
+    squash_mean: bool = True
+    """tanh on the actor mean, as MyoAssist's actor heads."""
+
+    def __post_init__(self):
+        for name in (
+            "num_timesteps",
+            "num_envs",
+            "unroll_length",
+            "minibatch_size",
+            "num_epochs",
+            "episode_length",
+            "action_repeat",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+                raise ValueError(f"{name}={value!r}; must be a positive int")
+        _require(0.0 < self.gamma <= 1.0, f"gamma={self.gamma!r}; must satisfy 0 < gamma <= 1")
+        _require(
+            0.0 <= self.gae_lambda <= 1.0,
+            f"gae_lambda={self.gae_lambda!r}; must satisfy 0 <= gae_lambda <= 1",
+        )
+        for name in ("learning_rate", "adam_eps", "clip_epsilon", "reward_scaling"):
+            value = getattr(self, name)
+            _require(value > 0, f"{name}={value!r}; must be > 0")
+        for name in ("max_grad_norm", "value_clip_epsilon", "obs_clip"):
+            value = getattr(self, name)
+            _require(value is None or value > 0, f"{name}={value!r}; must be > 0 or None")
+        for name in ("entropy_coef", "value_coef"):
+            value = getattr(self, name)
+            _require(value >= 0, f"{name}={value!r}; must be >= 0")
+        _require(
+            self.batch_size % self.minibatch_size == 0,
+            f"minibatch_size={self.minibatch_size} must divide num_envs * unroll_length = "
+            f"{self.num_envs} * {self.unroll_length} = {self.batch_size}",
+        )
+        for name in ("policy_obs_key", "value_obs_key"):
+            value = getattr(self, name)
+            _require(isinstance(value, str) and value != "", f"{name}={value!r}; must be a non-empty str")
+        _require(
+            self.activation in networks.ACTIVATIONS,
+            f"activation={self.activation!r}; allowed: {sorted(networks.ACTIVATIONS)}",
+        )
+        _require(
+            isinstance(self.actor_hidden_sizes, Mapping) and len(self.actor_hidden_sizes) > 0,
+            f"actor_hidden_sizes={self.actor_hidden_sizes!r}; must map agent names to layer widths",
+        )
+        for agent, sizes in self.actor_hidden_sizes.items():
+            _check_widths(f"actor_hidden_sizes[{agent!r}]", sizes)
+        _check_widths("critic_hidden_sizes", self.critic_hidden_sizes)
+
+    @property
+    def batch_size(self) -> int:
+        """Samples per rollout: num_envs * unroll_length."""
+        return self.num_envs * self.unroll_length
+
+    @property
+    def num_minibatches(self) -> int:
+        return self.batch_size // self.minibatch_size
+
+    @property
+    def env_steps_per_iteration(self) -> int:
+        return self.batch_size * self.action_repeat
+
+    @property
+    def num_iterations(self) -> int:
+        """`update_fn` calls in a run of `num_timesteps`."""
+        return math.ceil(self.num_timesteps / self.env_steps_per_iteration)
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+def _check_widths(name: str, sizes) -> None:
+    ok = isinstance(sizes, tuple | list) and all(
+        isinstance(s, int | np.integer) and not isinstance(s, bool) and s > 0 for s in sizes
+    )
+    _require(ok, f"{name}={sizes!r}; must be a tuple of positive ints")
+
+
+PRESETS: dict[str, PPOConfig] = {
+    # The paper's settings: SB3 PPO with 32 CPU envs (MyoAssist).
+    "paper": PPOConfig(),
+    # Thousands of GPU envs: 4096 x 32 = 131072 samples per rollout (2x the paper's 65536) at 32x the env
+    # throughput, so a short unroll keeps the iteration frequent; GAE with gamma 0.99 over 32 steps leans on
+    # the critic for the tail, as Brax/Playground (unroll 20) and RSL-RL (24) do. Big minibatches give
+    # low-variance gradients, which tolerate a larger step (3e-4, Brax/RSL-RL's usual) and need fewer
+    # epochs (5) before the ratio leaves the clip range; 4 minibatches x 5 epochs = 20 steps/iteration.
+    "gpu": PPOConfig(num_envs=4096, unroll_length=32, minibatch_size=32768, num_epochs=5, learning_rate=3e-4),
+    # Seconds on a CPU: for tests and CI.
+    "tiny": PPOConfig(
+        num_timesteps=20_000,
+        num_envs=8,
+        unroll_length=16,
+        minibatch_size=32,
+        num_epochs=2,
+        episode_length=50,
+        learning_rate=3e-3,
+        actor_hidden_sizes={"human": (16, 16), "exo": (16, 16)},
+        critic_hidden_sizes=(16, 16),
+    ),
+}
+
+
+@flax.struct.dataclass
+class Transition:
+    """One rollout step; in a rollout every leaf is time-major `[T, B, ...]`."""
+
+    observation: dict[str, jax.Array]  # raw obs, {policy_obs_key, value_obs_key}
+    raw_action: dict[str, jax.Array]  # per agent, the unclipped Gaussian sample [a_i]
+    log_prob: dict[str, jax.Array]  # per agent, log pi_i(raw_action_i | obs)
+    value: jax.Array  # V(obs)
+    reward: jax.Array
+    termination: jax.Array  # 1.0: episode ended, no bootstrap
+    truncation: jax.Array  # 1.0: time limit, bootstrap with truncation_value
+    truncation_value: jax.Array  # V(pre-reset obs reached by this step)
+    done: jax.Array  # termination or truncation
+    episode_return: jax.Array  # brax EpisodeWrapper's running sum of reward; complete where done
+    episode_length: jax.Array
+    metrics: dict[str, jax.Array]  # the env's state.metrics
+
+
+@flax.struct.dataclass
+class PPOBatch:
+    """Training samples, flattened to `[N, ...]`."""
+
+    observation: dict[str, jax.Array]
+    raw_action: dict[str, jax.Array]
+    log_prob: dict[str, jax.Array]
+    value: jax.Array
+    advantage: jax.Array
+    value_target: jax.Array
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything that flows from one training iteration to the next."""
+
+    params: dict  # {agent name: actor params, ..., "critic": critic params}
+    opt_state: optax.OptState  # one Adam state over all of `params`
+    normalizer: running_statistics.RunningStatisticsState  # mean/std for {policy_obs_key, value_obs_key}
+    env_state: State  # batched, wrapped env state [num_envs, ...]
+    rng: jax.Array
+    iteration: jax.Array  # int32, completed update_fn calls
+    env_steps: UInt64  # env steps taken so far (all devices)
+
+
+class FinalObservationWrapper(Wrapper):
+    """Keeps each step's observation in `info["final_obs"]` before AutoResetWrapper replaces it.
+
+    Sits between EpisodeWrapper and AutoResetWrapper, so where `done` it holds the observation the
+    episode ended on: the state a truncated episode's return is bootstrapped from.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        return state.replace(info={**state.info, "final_obs": state.obs})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = self.env.step(state, action)
+        return state.replace(info={**state.info, "final_obs": state.obs})
+
+
+def wrap_for_training(
+    env: Env,
+    episode_length: int,
+    action_repeat: int = 1,
+    randomization_fn: Callable | None = None,
+) -> Wrapper:
+    """brax's `training.wrap` (Vmap -> Episode -> AutoReset) with FinalObservationWrapper before AutoReset."""
+    if randomization_fn is None:
+        env = brax_training.VmapWrapper(env)
+    else:
+        env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+    env = FinalObservationWrapper(env)
+    return brax_training.AutoResetWrapper(env)
+
+
+def agent_layout(env: Env) -> dict[str, np.ndarray]:
+    """`env.agent_actions` checked to partition `range(env.action_size)`; `{"human": all}` if absent."""
+    action_size = int(env.action_size)
+    layout = getattr(env, "agent_actions", None)
+    if layout is None:
+        layout = {"human": np.arange(action_size)}
+    layout = {name: np.asarray(idx, dtype=np.int32).reshape(-1) for name, idx in layout.items()}
+    owners = np.zeros(action_size, dtype=np.int32)
+    for name, idx in layout.items():
+        if idx.size == 0 or idx.min() < 0 or idx.max() >= action_size:
+            raise ValueError(f"agent_actions[{name!r}]={idx.tolist()}: need indices in [0, {action_size})")
+        np.add.at(owners, idx, 1)
+    if np.any(owners != 1):
+        raise ValueError(
+            f"agent_actions must give every action index to exactly one agent; indices owned by 0 agents: "
+            f"{np.flatnonzero(owners == 0).tolist()}, by several: {np.flatnonzero(owners > 1).tolist()}"
+        )
+    return layout
+
+
+def merge_actions(
+    actions: Mapping[str, jax.Array], layout: Mapping[str, np.ndarray], action_size: int
+) -> jax.Array:
+    """Per-agent actions `{name: [..., a_i]}` -> flat `[..., action_size]` via the constant index arrays."""
+    first = next(iter(actions.values()))
+    flat = jnp.zeros((*first.shape[:-1], action_size), first.dtype)
+    for name, idx in layout.items():
+        flat = flat.at[..., idx].set(actions[name])
+    return flat
+
+
+def _observation_sizes(env: Env, config: PPOConfig) -> dict[str, int]:
+    sizes = env.observation_size
+    if not isinstance(sizes, Mapping):
+        raise ValueError(
+            f"env.observation_size={sizes!r}; need a dict with keys "
+            f"{config.policy_obs_key!r} and {config.value_obs_key!r}"
+        )
+    out = {}
+    for key in dict.fromkeys((config.policy_obs_key, config.value_obs_key)):
+        if key not in sizes:
+            raise ValueError(f"observation key {key!r} not in env.observation_size (keys: {sorted(sizes)})")
+        shape = tuple(sizes[key])
+        if len(shape) != 1:
+            raise ValueError(f"observation {key!r} has shape {shape}; need a flat vector")
+        out[key] = shape[0]
+    return out
+
+
+def make_networks(env: Env, config: PPOConfig) -> networks.PPONetworks:
+    """One actor per agent of `env.agent_actions`, sized from the env and the config."""
+    layout = agent_layout(env)
+    obs_sizes = _observation_sizes(env, config)
+    return networks.make_ppo_networks(
+        policy_obs_size=obs_sizes[config.policy_obs_key],
+        value_obs_size=obs_sizes[config.value_obs_key],
+        agent_action_sizes={name: idx.size for name, idx in layout.items()},
+        actor_hidden_sizes=config.actor_hidden_sizes,
+        critic_hidden_sizes=config.critic_hidden_sizes,
+        activation=config.activation,
+        log_std_init=config.log_std_init,
+        squash_mean=config.squash_mean,
+    )
+
+
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    """Global-norm clip then Adam's scaling; the (possibly annealed) learning rate is applied by update_fn."""
+    clip = (
+        optax.identity() if config.max_grad_norm is None else optax.clip_by_global_norm(config.max_grad_norm)
+    )
+    return optax.chain(clip, optax.scale_by_adam(eps=config.adam_eps))
+
+
+def _make_normalize(config: PPOConfig) -> Callable:
+    keys = tuple(dict.fromkeys((config.policy_obs_key, config.value_obs_key)))
+
+    def normalize(normalizer: running_statistics.RunningStatisticsState, obs: Mapping[str, jax.Array]):
+        obs = {key: obs[key] for key in keys}
+        if not config.normalize_observations:
+            return obs
+        return running_statistics.normalize(obs, normalizer, max_abs_value=config.obs_clip)
+
+    return normalize
+
+
+def make_loss_fn(ppo_networks: networks.PPONetworks, config: PPOConfig) -> Callable:
+    """`loss_fn(params, batch: PPOBatch, normalizer, axis_name=None) -> (loss, metrics)`.
+
+    Observations are normalized with `normalizer`, which must be the one the rollout used.
+    """
+    normalize = _make_normalize(config)
+
+    def loss_fn(params, batch: PPOBatch, normalizer, axis_name: str | None = None):
+        obs = normalize(normalizer, batch.observation)
+        log_probs, entropies, stds = {}, {}, {}
+        for name, actor in ppo_networks.actors.items():
+            mean, log_std = actor.apply(params[name], obs[config.policy_obs_key])
+            log_probs[name] = networks.gaussian_log_prob(batch.raw_action[name], mean, log_std)
+            entropies[name] = jnp.broadcast_to(networks.gaussian_entropy(log_std), log_probs[name].shape)
+            stds[f"action_std/{name}"] = jnp.mean(jnp.exp(log_std))
+        values = ppo_networks.critic.apply(params[networks.CRITIC], obs[config.value_obs_key])
+        advantages = batch.advantage
+        if config.normalize_advantages:
+            advantages = losses.normalize_advantages(advantages, axis_name)
+        loss, metrics = losses.compute_ppo_loss(
+            log_probs,
+            batch.log_prob,
+            entropies,
+            values,
+            batch.value,
+            advantages,
+            batch.value_target,
+            clip_epsilon=config.clip_epsilon,
+            value_clip_epsilon=config.value_clip_epsilon,
+            entropy_coef=config.entropy_coef,
+            value_coef=config.value_coef,
+        )
+        return loss, {**metrics, **stds}
+
+    return loss_fn
+
+
+def make_policy(env: Env, config: PPOConfig) -> Callable:
+    """`policy(params, normalizer, obs, rng=None, deterministic=True) -> flat action [..., action_size]`.
+
+    Deterministic: each actor's mean; otherwise a Gaussian sample (needs `rng`). Clipped to [-1, 1].
+    `obs` is the env's observation dict, batched or not.
+    """
+    ppo_networks = make_networks(env, config)
+    layout = agent_layout(env)
+    action_size = int(env.action_size)
+    normalize = _make_normalize(config)
+
+    def policy(params, normalizer, obs, rng: jax.Array | None = None, deterministic: bool = True):
+        if not deterministic and rng is None:
+            raise ValueError("a stochastic policy (deterministic=False) needs an rng")
+        policy_obs = normalize(normalizer, obs)[config.policy_obs_key]
+        actions = {}
+        for i, (name, actor) in enumerate(ppo_networks.actors.items()):
+            mean, log_std = actor.apply(params[name], policy_obs)
+            raw = (
+                mean if deterministic else networks.gaussian_sample(jax.random.fold_in(rng, i), mean, log_std)
+            )
+            actions[name] = networks.postprocess_action(raw)
+        return merge_actions(actions, layout, action_size)
+
+    return policy
+
+
+def _override_params(fresh: dict, given: Mapping | None) -> dict:
+    """`fresh` with the sub-trees named in `given` replaced, after checking they have the same shapes."""
+    if not given:
+        return fresh
+    params = dict(fresh)
+    for name, tree in given.items():
+        if name not in fresh:
+            raise ValueError(f"init params for unknown network {name!r}; networks: {sorted(fresh)}")
+        expected = jax.tree_util.tree_flatten_with_path(fresh[name])
+        got = jax.tree_util.tree_flatten_with_path(tree)
+        if jax.tree.structure(tree) != jax.tree.structure(fresh[name]):
+            raise ValueError(
+                f"init params for {name!r} have layers {[jax.tree_util.keystr(p) for p, _ in got[0]]}, "
+                f"expected {[jax.tree_util.keystr(p) for p, _ in expected[0]]}"
+            )
+        for (path, want), (_, have) in zip(expected[0], got[0], strict=True):
+            if jnp.shape(want) != jnp.shape(have):
+                raise ValueError(
+                    f"init params for {name!r}{jax.tree_util.keystr(path)} have shape {jnp.shape(have)}, "
+                    f"expected {jnp.shape(want)} (observation or action size, or hidden sizes, changed?)"
+                )
+        params[name] = jax.tree.map(lambda want, have: jnp.asarray(have, want.dtype), fresh[name], tree)
+    return params
+
+
+def _check_normalizer(given, fresh) -> None:
+    if not isinstance(given, running_statistics.RunningStatisticsState):
+        raise ValueError(f"normalizer must be a RunningStatisticsState, got {type(given).__name__}")
+    if set(given.mean) != set(fresh.mean):
+        raise ValueError(
+            f"normalizer has statistics for obs keys {sorted(given.mean)}, the env/config use "
+            f"{sorted(fresh.mean)}"
+        )
+    for key in fresh.mean:
+        if jnp.shape(given.mean[key]) != jnp.shape(fresh.mean[key]):
+            raise ValueError(
+                f"normalizer statistics for obs {key!r} have shape {jnp.shape(given.mean[key])}, but the "
+                f"env's observation has shape {jnp.shape(fresh.mean[key])}; pass normalizer=None to start "
+                f"fresh statistics (the transferred networks' inputs must then match too)"
+            )
+
+
+def _as_raw_key(rng: jax.Array) -> jax.Array:
+    # brax's EpisodeWrapper reads the batch shape from `rng.shape[:-1]`, which needs raw uint32 keys.
+    if jnp.issubdtype(rng.dtype, jax.dtypes.prng_key):
+        return jax.random.key_data(rng)
+    return rng
+
+
+def _as_varying(tree, axis_name: str):
+    """Mark replicated (device-invariant) leaves as device-varying; a no-op under pmap."""
+
+    def cast(x):
+        if axis_name in getattr(jax.typeof(x), "vma", frozenset()):
+            return x
+        return jax.lax.pcast(x, axis_name, to="varying")
+
+    return jax.tree.map(cast, tree)
+
+
+def _global_mean(x: jax.Array, axis_name: str | None) -> jax.Array:
+    mean = jnp.mean(x)
+    return mean if axis_name is None else jax.lax.pmean(mean, axis_name)
+
+
+def _global_sum(x: jax.Array, axis_name: str | None) -> jax.Array:
+    total = jnp.sum(x)
+    return total if axis_name is None else jax.lax.psum(total, axis_name)
+
+
+def make_ppo(
+    env: Env, config: PPOConfig, randomization_fn: Callable | None = None
+) -> tuple[Callable[..., TrainState], Callable[..., tuple[TrainState, Metrics]]]:
+    """Build `init_fn` and `update_fn` for a single-instance brax `env` (wrapped here for training).
+
+    `init_fn(rng, params=None, normalizer=None) -> TrainState`: fresh networks, with any sub-tree named in
+    `params` (e.g. `{"human": ..., "critic": ...}`) replaced by the given one, and the given normalizer
+    state if any; shapes are checked. The optimizer state is always fresh.
+
+    `update_fn(state, axis_name=None) -> (state, metrics)`: one iteration, jit-compiled. With
+    `axis_name` (under `shard_map`/`pmap`, envs split over devices, everything else replicated),
+    gradients, advantage normalization, normalizer statistics and metrics are averaged over devices.
+    Both functions are `jax.vmap`-able over seeds; to vmap a transfer init, close over the given trees
+    (`jax.vmap(lambda k: init_fn(k, params=p, normalizer=n))(keys)`), since vmap maps keyword arguments.
+    """
+    layout = agent_layout(env)
+    action_size = int(env.action_size)
+    ppo_networks = make_networks(env, config)
+    obs_sizes = _observation_sizes(env, config)
+    train_env = wrap_for_training(env, config.episode_length, config.action_repeat, randomization_fn)
+    optimizer = make_optimizer(config)
+    loss_fn = make_loss_fn(ppo_networks, config)
+    normalize = _make_normalize(config)
+    policy_key, value_key = config.policy_obs_key, config.value_obs_key
+
+    def init_fn(rng: jax.Array, params: Mapping | None = None, normalizer=None) -> TrainState:
+        key_params, key_env, key_state = jax.random.split(_as_raw_key(rng), 3)
+        params = _override_params(ppo_networks.init(key_params), params)
+        fresh_normalizer = running_statistics.init_state({k: jnp.zeros((n,)) for k, n in obs_sizes.items()})
+        if normalizer is not None:
+            _check_normalizer(normalizer, fresh_normalizer)
+        return TrainState(
+            params=params,
+            opt_state=optimizer.init(params),
+            normalizer=fresh_normalizer if normalizer is None else normalizer,
+            env_state=train_env.reset(jax.random.split(key_env, config.num_envs)),
+            rng=key_state,
+            iteration=jnp.zeros((), jnp.int32),
+            env_steps=UInt64(hi=0, lo=0),
+        )
+
+    def rollout(params, normalizer, env_state: State, rng: jax.Array, env_ids: jax.Array):
+        def step(env_state: State, key: jax.Array):
+            obs = normalize(normalizer, env_state.obs)
+            # Noise drawn per env from (key, global env id): the same samples however envs are sharded.
+            env_keys = jax.vmap(jax.random.fold_in, (None, 0))(key, env_ids)
+            raw_action, log_prob = {}, {}
+            for i, (name, actor) in enumerate(ppo_networks.actors.items()):
+                mean, log_std = actor.apply(params[name], obs[policy_key])
+                agent_keys = jax.vmap(jax.random.fold_in, (0, None))(env_keys, i)
+                noise = jax.vmap(lambda k, m: jax.random.normal(k, m.shape, m.dtype))(agent_keys, mean)
+                raw_action[name] = mean + jnp.exp(log_std) * noise
+                log_prob[name] = networks.gaussian_log_prob(raw_action[name], mean, log_std)
+            action = merge_actions(
+                {name: networks.postprocess_action(a) for name, a in raw_action.items()}, layout, action_size
+            )
+            next_state = train_env.step(env_state, action)
+            truncation = next_state.info["truncation"]
+            final_obs = normalize(normalizer, next_state.info["final_obs"])
+            transition = Transition(
+                observation={key_: env_state.obs[key_] for key_ in obs_sizes},
+                raw_action=raw_action,
+                log_prob=log_prob,
+                value=ppo_networks.critic.apply(params[networks.CRITIC], obs[value_key]),
+                reward=next_state.reward,
+                termination=next_state.done * (1.0 - truncation),
+                truncation=truncation,
+                truncation_value=ppo_networks.critic.apply(params[networks.CRITIC], final_obs[value_key]),
+                done=next_state.done,
+                episode_return=next_state.info["episode_metrics"]["sum_reward"],
+                episode_length=next_state.info["episode_metrics"]["length"],
+                metrics=next_state.metrics,
+            )
+            return next_state, transition
+
+        return jax.lax.scan(step, env_state, jax.random.split(rng, config.unroll_length))
+
+    def sgd(params, opt_state, batch: PPOBatch, normalizer, learning_rate, rng, axis_name):
+        num_samples = batch.value.shape[0]
+        if num_samples % config.num_minibatches:
+            raise ValueError(
+                f"{num_samples} samples per device do not split into {config.num_minibatches} minibatches"
+            )
+
+        def minibatch_step(carry, minibatch: PPOBatch):
+            params, opt_state = carry
+            if axis_name is None:
+                grads, metrics = jax.grad(loss_fn, has_aux=True)(params, minibatch, normalizer)
+            else:
+                # Under shard_map, the gradient wrt replicated params would already be the *sum* over
+                # devices (the transpose of the implicit replicated-to-varying cast); casting first
+                # gives each device its local gradient, as under pmap, and pmean averages them.
+                grads, metrics = jax.grad(loss_fn, has_aux=True)(
+                    _as_varying(params, axis_name), minibatch, normalizer, axis_name
+                )
+                grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
+            metrics["grad_norm"] = optax.tree.norm(grads)
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            params = optax.apply_updates(params, jax.tree.map(lambda u: -learning_rate * u, updates))
+            return (params, opt_state), metrics
+
+        def epoch(carry, key):
+            permutation = jax.random.permutation(key, num_samples)
+            minibatches = jax.tree.map(
+                lambda x: x[permutation].reshape(config.num_minibatches, -1, *x.shape[1:]), batch
+            )
+            return jax.lax.scan(minibatch_step, carry, minibatches)
+
+        (params, opt_state), metrics = jax.lax.scan(
+            epoch, (params, opt_state), jax.random.split(rng, config.num_epochs)
+        )
+        return params, opt_state, jax.tree.map(jnp.mean, metrics)
+
+    def update_fn(state: TrainState, axis_name: str | None = None) -> tuple[TrainState, Metrics]:
+        rng, key_rollout, key_sgd = jax.random.split(state.rng, 3)
+        num_local_envs = state.env_state.done.shape[0]
+        offset = 0 if axis_name is None else jax.lax.axis_index(axis_name) * num_local_envs
+        env_ids = offset + jnp.arange(num_local_envs)
+        env_state, data = rollout(state.params, state.normalizer, state.env_state, key_rollout, env_ids)
+
+        last_obs = normalize(state.normalizer, env_state.obs)
+        bootstrap_value = ppo_networks.critic.apply(state.params[networks.CRITIC], last_obs[value_key])
+        advantages, value_targets = losses.compute_gae(
+            config.reward_scaling * data.reward,
+            data.value,
+            bootstrap_value,
+            data.termination,
+            data.truncation,
+            gamma=config.gamma,
+            gae_lambda=config.gae_lambda,
+            truncation_values=data.truncation_value,
+        )
+        batch = jax.tree.map(
+            lambda x: x.reshape(-1, *x.shape[2:]),
+            PPOBatch(
+                observation=data.observation,
+                raw_action=data.raw_action,
+                log_prob=data.log_prob,
+                value=data.value,
+                advantage=advantages,
+                value_target=value_targets,
+            ),
+        )
+        if config.anneal_learning_rate:
+            learning_rate = config.learning_rate * jnp.maximum(
+                1.0 - state.iteration / config.num_iterations, 0.0
+            )
+        else:
+            learning_rate = jnp.asarray(config.learning_rate, jnp.float32)
+        params, opt_state, sgd_metrics = sgd(
+            state.params, state.opt_state, batch, state.normalizer, learning_rate, key_sgd, axis_name
+        )
+        normalizer = state.normalizer
+        if config.normalize_observations:
+            normalizer = running_statistics.update(normalizer, data.observation, pmap_axis_name=axis_name)
+
+        num_devices = 1 if axis_name is None else jax.lax.axis_size(axis_name)
+        steps = num_devices * num_local_envs * config.unroll_length * config.action_repeat
+        new_state = TrainState(
+            params=params,
+            opt_state=opt_state,
+            normalizer=normalizer,
+            env_state=env_state,
+            rng=rng,
+            iteration=state.iteration + 1,
+            env_steps=state.env_steps + steps,
+        )
+        metrics = {**_rollout_metrics(data, value_targets, axis_name), **sgd_metrics}
+        metrics["learning_rate"] = learning_rate
+        return new_state, metrics
+
+    return jax.jit(init_fn), jax.jit(update_fn, static_argnames=("axis_name",))
+
+
+def _rollout_metrics(data: Transition, value_targets: jax.Array, axis_name: str | None) -> Metrics:
+    """Episode statistics of the episodes that ended in the rollout (NaN if none did), per-step means."""
+    num_episodes = _global_sum(data.done, axis_name)
+
+    def mean_of_ended(x: jax.Array) -> jax.Array:
+        total = _global_sum(data.done * x, axis_name)
+        return jnp.where(num_episodes > 0, total / jnp.maximum(num_episodes, 1.0), jnp.nan)
+
+    residual = value_targets - data.value
+    target_var = _global_mean(value_targets**2, axis_name) - _global_mean(value_targets, axis_name) ** 2
+    residual_var = _global_mean(residual**2, axis_name) - _global_mean(residual, axis_name) ** 2
+    metrics = {
+        "episode/return": mean_of_ended(data.episode_return),
+        "episode/length": mean_of_ended(data.episode_length),
+        "episode/count": num_episodes,
+        "rollout/reward": _global_mean(data.reward, axis_name),
+        "rollout/termination_rate": _global_mean(data.termination, axis_name),
+        "rollout/truncation_rate": _global_mean(data.truncation, axis_name),
+        "value/explained_variance": 1.0 - residual_var / jnp.maximum(target_var, 1e-8),
+    }
+    metrics.update({f"env/{k}": _global_mean(v, axis_name) for k, v in data.metrics.items()})
+    return metrics
+
+
+def make_train(
+    env: Env, config: PPOConfig, num_iterations: int | None = None, randomization_fn: Callable | None = None
+) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
+    """PureJaxRL-style `train(rng) -> (final state, metrics stacked over iterations)` as one `lax.scan`.
+
+    `jax.jit(jax.vmap(make_train(env, config)))(seeds)` trains several seeds at once.
+    `num_iterations` defaults to `config.num_iterations`.
+    """
+    init_fn, update_fn = make_ppo(env, config, randomization_fn)
+    length = config.num_iterations if num_iterations is None else num_iterations
+
+    def train(rng: jax.Array) -> tuple[TrainState, Metrics]:
+        return jax.lax.scan(lambda state, _: update_fn(state), init_fn(rng), length=length)
+
+    return train

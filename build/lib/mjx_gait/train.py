@@ -1,0 +1,687 @@
+"""`python -m mjx_gait.train`: train one stage of the study, or the whole study, with checkpoints and logs.
+
+References: paper Method (stage 1: healthy baseline; stage 2: fine-tune to alpha 0.75/0.5/0.25; joint
+human+exo training at alpha 0.5 from the alpha-0.5 policy); Brax `brax/training/agents/ppo/train.py`
+(host loop: compiled iteration, then log and checkpoint); MuJoCo Playground `learning/train_jax_ppo.py`
+(one CLI for every stage, `--load_checkpoint_path` for transfer).
+
+Host code only: the device work is `ppo.make_ppo`'s jitted `update_fn`, compiled once per stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import jax
+from brax.envs.base import Env
+from tqdm import tqdm
+
+from mjx_gait import checkpoint, networks, ppo
+from mjx_gait import config as config_lib
+from mjx_gait.config import EXO_ALPHA, STAGES, STUDY_WEAKNESS_ALPHAS, RunConfig
+from mjx_gait.env import IMPLS, EnvConfig, GaitEnv
+
+STAGE_DEFAULTS: dict[str, tuple[float, bool]] = {
+    "baseline": (1.0, False),
+    "weakness": (EXO_ALPHA, False),
+    "exo": (EXO_ALPHA, True),
+}
+"""(alpha, exo) of each stage when --alpha / --exo are not given."""
+CLI_DEFAULT_STEPS = {"tiny": 2048}
+"""Env steps of a run without --steps, where not the preset's num_timesteps: the tiny preset's default
+is a ~2 minute check on 2 CPU cores (~70 env steps/s after ~90 s of compilation)."""
+STUDY_FILE = "study.json"
+
+# Fields that decide what a transferred network computes: they must be equal in the source checkpoint.
+TRANSFER_PPO_FIELDS = (
+    "activation",
+    "squash_mean",
+    "policy_obs_key",
+    "value_obs_key",
+    "normalize_observations",
+    "obs_clip",
+    "critic_hidden_sizes",
+)
+TRANSFER_ENV_FIELDS = ("critic_obs",)
+
+
+class RunError(ValueError):
+    """A run that cannot start as asked (output directory, resume, transfer); the message says why."""
+
+
+def build_env(env_config: EnvConfig) -> Env:
+    """The env a run trains on. Tests replace this function with a cheap env of the same contract."""
+    return GaitEnv(env_config)
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class StageResult:
+    """What `train_stage` did."""
+
+    run_dir: Path
+    state: ppo.TrainState | None
+    """The final state; None where the stage had already finished."""
+    last_metrics: dict
+    iterations_run: int
+    env_steps_run: int
+    init_s: float
+    """Building and compiling the env reset and network init, or restoring the checkpoint."""
+    compile_s: float
+    """Compiling `update_fn` (once per stage)."""
+    train_s: float
+    """The iterations run now, without compilation."""
+
+    @property
+    def env_steps_per_s(self) -> float:
+        return self.env_steps_run / self.train_s if self.train_s > 0 else math.nan
+
+
+def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
+    """Check that `run` may write into `run_dir`, write its config there; True if it resumes a run.
+
+    A directory that holds another run is refused unless `resume` (same config, see
+    `config.resume_differences`) or `overwrite` (deleted first). A non-empty directory that holds no
+    run is always refused, so a typo can never delete unrelated files.
+    """
+    if resume and overwrite:
+        raise RunError("--resume and --overwrite exclude each other: continue the run, or replace it")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunError(f"output directory {str(run_dir)!r} is a file")
+    occupied = run_dir.is_dir() and any(run_dir.iterdir())
+    if occupied and not checkpoint.is_run_dir(run_dir):
+        raise RunError(
+            f"output directory {str(run_dir)!r} is not empty and holds no mjx_gait run; refusing to write "
+            f"there: choose a new or empty directory"
+        )
+    if occupied and overwrite:
+        shutil.rmtree(run_dir)
+        occupied = False
+    if occupied:
+        stored = checkpoint.read_run_config(run_dir)
+        if not resume:
+            raise RunError(
+                f"output directory {str(run_dir)!r} already holds a run ({_describe(run_dir, stored)}); pass "
+                f"--resume to continue it, --overwrite to replace it, or choose another --output-dir"
+            )
+        if stored is not None:
+            differences = config_lib.resume_differences(stored, run)
+            if differences:
+                raise RunError(
+                    f"cannot resume {str(run_dir)!r}: it holds a run with another config; differing fields: "
+                    + "; ".join(differences)
+                )
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_run_config(run_dir, run)
+    except OSError as exc:
+        raise RunError(f"cannot write to output directory {str(run_dir)!r}: {exc.strerror or exc}") from exc
+    return occupied
+
+
+def _describe(run_dir: Path, stored: Mapping | None) -> str:
+    stage = (stored or {}).get("stage", "?")
+    metadata = checkpoint.latest_metadata(run_dir)
+    if metadata is None:
+        return f"stage {stage}, no checkpoint yet"
+    return f"stage {stage}, iteration {metadata.get('iteration')}/{metadata.get('num_iterations')}"
+
+
+def train_stage(
+    run: RunConfig,
+    run_dir: str | os.PathLike,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    env: Env | None = None,
+    progress: bool = True,
+    on_iteration: Callable[[int, dict], None] | None = None,
+    log: Callable[[str], None] = _say,
+) -> StageResult:
+    """Train `run` into `run_dir`: checkpoints every `run.checkpoint_every` iterations and at the end,
+    one CSV row per iteration, a tqdm bar. With `resume`, continue from the latest checkpoint there
+    (exactly: the env state and RNG are restored), or start if there is none yet.
+
+    `env` defaults to `build_env(run.env)`. `on_iteration(iteration, metrics)` is called after each
+    iteration has been logged and checkpointed (tests use it to simulate a kill).
+    """
+    run_dir = Path(run_dir).expanduser().absolute()
+    started = time.perf_counter()
+    resuming = prepare_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
+    total = run.num_iterations
+    metadata = checkpoint.latest_metadata(run_dir) if resuming else None
+    if metadata is not None and metadata.get("iteration", 0) >= total:
+        log(f"{run_dir}: already finished ({metadata['iteration']}/{total} iterations)")
+        return StageResult(
+            run_dir,
+            state=None,
+            last_metrics={},
+            iterations_run=0,
+            env_steps_run=0,
+            init_s=0.0,
+            compile_s=0.0,
+            train_s=0.0,
+        )
+
+    env = build_env(run.env) if env is None else env
+    init_fn, update_fn = ppo.make_ppo(env, run.ppo)
+    checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints)
+    try:
+        t0 = time.perf_counter()
+        if metadata is not None:
+            state = checkpointer.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(run.seed)))
+            log(f"{run_dir}: resuming at iteration {int(state.iteration)}/{total}")
+        else:
+            state = _initial_state(run, env, init_fn, log)
+        wall_before = 0.0 if metadata is None else float(metadata.get("wall_time_s", 0.0))
+        state = jax.block_until_ready(checkpoint.strong_types(state))
+        init_s = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        update = update_fn.lower(state).compile()
+        compile_s = time.perf_counter() - t0
+        log(f"{run_dir}: init {init_s:.1f} s, compiled update_fn in {compile_s:.1f} s")
+
+        iteration = int(state.iteration)
+        first = iteration
+        steps_per_iteration = run.ppo.env_steps_per_iteration
+        progress_log = checkpoint.ProgressLog(run_dir / checkpoint.PROGRESS_CSV, from_iteration=iteration)
+        config_dict = config_lib.to_dict(run)
+        bar = tqdm(
+            total=total * steps_per_iteration,
+            initial=int(state.env_steps),
+            unit="step",
+            unit_scale=True,
+            dynamic_ncols=True,
+            desc=run.stage,
+            disable=not progress,
+        )
+        metrics: dict = {}
+        train_s = 0.0
+        try:
+            while iteration < total:
+                t0 = time.perf_counter()
+                state, metrics = update(state)
+                metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                elapsed = time.perf_counter() - t0
+                train_s += elapsed
+                iteration = int(state.iteration)
+                wall = wall_before + time.perf_counter() - started
+                progress_log.write(
+                    {
+                        "iteration": iteration,
+                        "env_steps": int(state.env_steps),
+                        "wall_time_s": wall,
+                        "steps_per_s": steps_per_iteration / elapsed,
+                        **metrics,
+                    }
+                )
+                bar.update(steps_per_iteration)
+                bar.set_postfix(
+                    reward=f"{metrics['rollout/reward']:.4f}",
+                    ep_return=f"{metrics['episode/return']:.3f}",
+                    ep_len=f"{metrics['episode/length']:.1f}",
+                    refresh=False,
+                )
+                if iteration % run.checkpoint_every == 0 or iteration == total:
+                    checkpointer.save(
+                        state,
+                        config_dict,
+                        {
+                            "env_steps": int(state.env_steps),
+                            "num_iterations": total,
+                            "finished": iteration == total,
+                            "wall_time_s": wall,
+                            "versions": checkpoint.versions(),
+                        },
+                    )
+                if on_iteration is not None:
+                    on_iteration(iteration, metrics)
+        finally:
+            bar.close()
+    finally:
+        checkpointer.close()
+    result = StageResult(
+        run_dir,
+        state=state,
+        last_metrics=metrics,
+        iterations_run=iteration - first,
+        env_steps_run=(iteration - first) * steps_per_iteration,
+        init_s=init_s,
+        compile_s=compile_s,
+        train_s=train_s,
+    )
+    log(
+        f"{run_dir}: {result.iterations_run} iterations ({result.env_steps_run} env steps) "
+        f"in {train_s:.1f} s, {result.env_steps_per_s:.1f} env steps/s; last rollout reward/step "
+        f"{metrics.get('rollout/reward', math.nan):.4f}, "
+        f"episode length {metrics.get('episode/length', math.nan):.1f}"
+    )
+    return result
+
+
+def _initial_state(run: RunConfig, env: Env, init_fn: Callable, log: Callable[[str], None]) -> ppo.TrainState:
+    """Fresh networks, or those of `run.init_checkpoint` (a fresh exo actor where the source has none)."""
+    key = jax.random.PRNGKey(run.seed)
+    if run.init_checkpoint is None:
+        return init_fn(key)
+    params, normalizer = _transfer(run, env, log)
+    try:
+        return init_fn(key, params=params, normalizer=normalizer)
+    except ValueError as exc:  # shapes: another observation or action size, or other hidden sizes
+        raise RunError(f"--init-checkpoint {run.init_checkpoint}: {exc}") from exc
+
+
+def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
+    """Params (the networks the checkpoint and this run share) and normalizer of `run.init_checkpoint`."""
+    source = checkpoint.restore_networks(run.init_checkpoint)
+    names = set(ppo.agent_layout(env)) | {networks.CRITIC}
+    shared = sorted(set(source.params) & names)
+    fields = {f"ppo.{f}": getattr(run.ppo, f) for f in TRANSFER_PPO_FIELDS}
+    fields.update({f"env.{f}": getattr(run.env, f) for f in TRANSFER_ENV_FIELDS})
+    fields.update(
+        {
+            f"ppo.actor_hidden_sizes.{a}": run.ppo.actor_hidden_sizes.get(a)
+            for a in shared
+            if a in run.ppo.actor_hidden_sizes
+        }
+    )
+    stored = {name: _get_dotted(config_lib.to_dict(source.run_config), name) for name in fields}
+    differences = config_lib.config_differences(stored, fields)
+    if differences:
+        raise RunError(
+            f"--init-checkpoint {run.init_checkpoint}: its networks were built differently; differing "
+            f"fields: " + "; ".join(d.replace("requested", "this run") for d in differences)
+        )
+    if source.metadata.get("finished") is False:
+        log(f"note: {source.path} is not the end of its run (iteration {source.metadata.get('iteration')})")
+    fresh = sorted(names - set(source.params))
+    unused = sorted(set(source.params) - names)
+    log(
+        f"transfer from {source.path}: {', '.join(shared)} and the observation normalizer copied"
+        + (f"; newly initialized: {', '.join(fresh)}" if fresh else "")
+        + (f"; not used here: {', '.join(unused)}" if unused else "")
+    )
+    return {name: source.params[name] for name in shared}, source.normalizer
+
+
+def _get_dotted(tree: Mapping, name: str):
+    for part in name.split("."):
+        if not isinstance(tree, Mapping) or part not in tree:
+            return None
+        tree = tree[part]
+    return config_lib._as_tuples(tree)
+
+
+def study_plan(output_dir: Path, make_run: Callable[..., RunConfig]) -> list[tuple[str, RunConfig]]:
+    """The paper's five runs in order, as (subfolder, config); each stage starts from its source's
+    final checkpoint. `make_run(stage, alpha, exo, init_checkpoint)` builds one config."""
+    baseline = output_dir / "baseline"
+    plan = [("baseline", make_run("baseline", 1.0, False, None))]
+    for alpha in STUDY_WEAKNESS_ALPHAS:
+        plan.append((_stage_name("weakness", alpha), make_run("weakness", alpha, False, str(baseline))))
+    source = output_dir / _stage_name("weakness", EXO_ALPHA)
+    plan.append((_stage_name("exo", EXO_ALPHA), make_run("exo", EXO_ALPHA, True, str(source))))
+    return plan
+
+
+def _stage_name(stage: str, alpha) -> str:
+    if stage == "baseline":
+        return "baseline"
+    return f"{stage}_{alpha:.2f}" if isinstance(alpha, float | int) else f"{stage}_custom"
+
+
+def run_study(
+    output_dir: str | os.PathLike,
+    plan: Sequence[tuple[str, RunConfig]],
+    *,
+    overwrite: bool = False,
+    progress: bool = True,
+    env_factory: Callable[[EnvConfig], Env] | None = None,
+    log: Callable[[str], None] = _say,
+) -> list[StageResult]:
+    """Run every stage of `plan` into its subfolder, in order. Finished stages are skipped and an
+    interrupted one resumes, so re-running the same command continues the study."""
+    output_dir = Path(output_dir).expanduser().absolute()
+    names = {name for name, _ in plan} | {STUDY_FILE}
+    if output_dir.exists() and not output_dir.is_dir():
+        raise RunError(f"output directory {str(output_dir)!r} is a file")
+    if output_dir.is_dir() and any(output_dir.iterdir()):
+        foreign = sorted(p.name for p in output_dir.iterdir() if p.name not in names)
+        if foreign:
+            raise RunError(
+                f"output directory {str(output_dir)!r} holds {foreign[:5]}, which are not stages of a study; "
+                f"choose a new or empty directory"
+            )
+        if overwrite:
+            shutil.rmtree(output_dir)
+    for name, run in plan:
+        stage_dir = output_dir / name
+        stored = checkpoint.read_run_config(stage_dir) if checkpoint.is_run_dir(stage_dir) else None
+        differences = [] if stored is None else config_lib.resume_differences(stored, run)
+        if differences:
+            raise RunError(
+                f"{str(output_dir)!r} holds a study with another config; stage {name} differs in: "
+                + "; ".join(differences)
+                + " (use --overwrite to replace it, or another --output-dir)"
+            )
+    output_dir.mkdir(parents=True, exist_ok=True)
+    study = {name: config_lib.to_dict(run) for name, run in plan}
+    (output_dir / STUDY_FILE).write_text(json.dumps({"stages": study}, indent=2) + "\n")
+    results = []
+    for name, run in plan:
+        log(f"study stage {name}: {run.stage}, alpha {run.env.alpha_value}, exo {run.env.exo}")
+        env = None if env_factory is None else env_factory(run.env)
+        results.append(train_stage(run, output_dir / name, resume=True, env=env, progress=progress, log=log))
+    return results
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value.is_integer() or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    return int(value)
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _alpha(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 < value <= 1.0):
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside (0, 1]: alpha is the right leg's strength fraction"
+        )
+    return value
+
+
+def _override(text: str) -> tuple[str, object]:
+    name, sep, raw = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not FIELD=VALUE")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare string, e.g. critic_obs=state
+    return name.strip(), value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_gait.train",
+        description=(
+            "Train one stage of the weakness/exoskeleton study with multi-agent PPO, or the whole study "
+            "(--study). Without flags: a ~2 minute CPU check, the tiny preset for 2048 env steps of the "
+            "healthy baseline, into runs/baseline."
+        ),
+        epilog=(
+            "Stages (paper Method): baseline = healthy model (alpha 1, no exo); weakness = fine-tune a "
+            "baseline checkpoint to right-leg strength alpha; exo = train human + exo jointly (default "
+            "alpha 0.5) from a weakness checkpoint, with a newly initialized exo actor. The run directory "
+            "holds run_config.json, progress.csv and checkpoints/<iteration>/. XLA executables are cached "
+            "in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    stage = parser.add_argument_group("stage")
+    stage.add_argument("--stage", choices=STAGES, default="baseline", help="which stage to train")
+    stage.add_argument(
+        "--alpha",
+        type=_alpha,
+        default=None,
+        help="right-leg muscle strength in (0, 1] (default: 1.0 for baseline, 0.5 for weakness and exo)",
+    )
+    stage.add_argument(
+        "--exo",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with the right-ankle exoskeleton and its actor (default: only for --stage exo)",
+    )
+    stage.add_argument(
+        "--init-checkpoint",
+        metavar="PATH",
+        default=None,
+        help="start from this checkpoint's networks and normalizer (a run directory, its checkpoints/ or "
+        "one checkpoints/<iteration>); required by --stage weakness and exo. Networks the run has and the "
+        "checkpoint lacks (the exo actor) are newly initialized",
+    )
+    stage.add_argument(
+        "--study",
+        action="store_true",
+        help="run the whole study: baseline -> weakness 0.75, 0.5, 0.25 (each from the baseline) -> exo at "
+        "0.5 (from weakness 0.5), each into its own subfolder of --output-dir. Re-running the same command "
+        "skips finished stages and resumes an interrupted one",
+    )
+    training = parser.add_argument_group("training")
+    training.add_argument("--preset", choices=sorted(ppo.PRESETS), default="tiny", help="PPO settings")
+    training.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="env steps of the stage, e.g. 4e8 (default: the preset's num_timesteps; 2048 for tiny)",
+    )
+    training.add_argument(
+        "--transfer-steps",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="with --study: env steps of each weakness and exo stage (default: --steps)",
+    )
+    training.add_argument(
+        "--num-envs",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="parallel envs (default: the preset's); the minibatch size is scaled to keep the preset's "
+        "number of minibatches",
+    )
+    training.add_argument(
+        "--episode-length",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="time limit in control steps at 30 Hz (default: the preset's)",
+    )
+    training.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (>= 0)")
+    training.add_argument(
+        "--impl", choices=IMPLS, default="jax", help="MJX implementation (warp: NVIDIA GPUs)"
+    )
+    training.add_argument(
+        "--ppo",
+        type=_override,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set any PPOConfig field, VALUE as JSON (e.g. --ppo learning_rate=1e-4 --ppo num_epochs=10)",
+    )
+    training.add_argument(
+        "--env",
+        type=_override,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set any EnvConfig field, dotted for nested ones (e.g. --env target_speed=1.0 "
+        "--env reward.qpos=0.6)",
+    )
+    output = parser.add_argument_group("output")
+    output.add_argument(
+        "--output-dir",
+        metavar="DIR",
+        default=None,
+        help="run directory (default: runs/<stage>[_<alpha>], or runs/study with --study)",
+    )
+    output.add_argument(
+        "--checkpoint-every",
+        type=_positive_int,
+        default=10,
+        metavar="K",
+        help="iterations between checkpoints (one is always written at the end)",
+    )
+    output.add_argument(
+        "--keep-checkpoints", type=_positive_int, default=3, metavar="N", help="checkpoints kept"
+    )
+    output.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --output-dir from its last checkpoint (its config must match; --steps may "
+        "change); starts it if there is none yet",
+    )
+    output.add_argument(
+        "--overwrite", action="store_true", help="delete the run already in --output-dir and start again"
+    )
+    output.add_argument("--no-progress", action="store_true", help="no progress bar (the CSV log is kept)")
+    return parser
+
+
+def _apply_overrides(base: dict, overrides: Sequence[tuple[str, object]], flag: str) -> dict:
+    out = json.loads(json.dumps(base))
+    for name, value in overrides:
+        tree, parts = out, name.split(".")
+        for i, part in enumerate(parts):
+            if not isinstance(tree, dict) or part not in tree:
+                where = ".".join(parts[:i]) or "the config"
+                known = sorted(tree) if isinstance(tree, dict) else []
+                raise RunError(f"{flag} {name}: no field {part!r} in {where}; fields: {known}")
+            if i == len(parts) - 1:
+                tree[part] = value
+            else:
+                tree = tree[part]
+    return out
+
+
+def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
+    preset = ppo.PRESETS[args.preset]
+    changes = {}
+    if steps is not None:
+        changes["num_timesteps"] = steps
+    if args.num_envs is not None:
+        # Keep the preset's number of minibatches (as Brax's num_minibatches), not its minibatch size.
+        samples = args.num_envs * preset.unroll_length
+        changes.update(num_envs=args.num_envs, minibatch_size=max(samples // preset.num_minibatches, 1))
+    if args.episode_length is not None:
+        changes["episode_length"] = args.episode_length
+    base = config_lib.to_dict(dataclasses.replace(preset, **changes))
+    try:
+        return config_lib.from_dict(ppo.PPOConfig, _apply_overrides(base, args.ppo, "--ppo"))
+    except (TypeError, ValueError) as exc:
+        raise RunError(f"invalid PPO config: {exc}") from exc
+
+
+def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> RunConfig:
+    try:
+        env_config = EnvConfig(exo=exo, alpha=alpha, impl=args.impl, episode_length=ppo_config.episode_length)
+        env_dict = _apply_overrides(config_lib.to_dict(env_config), args.env, "--env")
+        env_config = config_lib.from_dict(EnvConfig, env_dict)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, RunError):
+            raise
+        raise RunError(f"invalid env config: {exc}") from exc
+    try:
+        return RunConfig(
+            stage=stage,
+            env=env_config,
+            ppo=ppo_config,
+            seed=args.seed,
+            init_checkpoint=init_checkpoint,
+            checkpoint_every=args.checkpoint_every,
+            keep_checkpoints=args.keep_checkpoints,
+        )
+    except ValueError as exc:
+        raise RunError(str(exc).replace("init_checkpoint", "--init-checkpoint PATH")) from exc
+
+
+def _enable_compilation_cache() -> None:
+    # mjx.step compiles in about a minute on CPU; the cache makes a second run (or a resume) start at once.
+    if jax.config.jax_compilation_cache_dir is None:
+        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.expanduser("~/.cache/mjx_gait/jax")
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        _run(args)
+    except (RunError, checkpoint.CheckpointError) as exc:
+        parser.error(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted; continue with the same command plus --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _run(args) -> None:
+    progress = not args.no_progress
+    if args.study:
+        given = [
+            flag
+            for flag, value in (
+                ("--stage", args.stage != "baseline"),
+                ("--alpha", args.alpha is not None),
+                ("--exo/--no-exo", args.exo is not None),
+                ("--init-checkpoint", args.init_checkpoint is not None),
+            )
+            if value
+        ]
+        if given:
+            raise RunError(f"--study runs every stage itself; it takes no {', '.join(given)}")
+        if args.resume and args.overwrite:
+            raise RunError("--resume and --overwrite exclude each other: continue the study, or replace it")
+        steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
+        main_ppo = _ppo_config(args, steps)
+        transfer_ppo = main_ppo if args.transfer_steps is None else _ppo_config(args, args.transfer_steps)
+        output_dir = Path(args.output_dir or "runs/study")
+
+        def make_run(stage, alpha, exo, init_checkpoint):
+            ppo_config = main_ppo if stage == "baseline" else transfer_ppo
+            return _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint)
+
+        plan = study_plan(output_dir.expanduser().absolute(), make_run)
+        _enable_compilation_cache()
+        run_study(output_dir, plan, overwrite=args.overwrite, progress=progress)
+        return
+    if args.transfer_steps is not None:
+        raise RunError("--transfer-steps only applies to --study; give the stage's length with --steps")
+    default_alpha, default_exo = STAGE_DEFAULTS[args.stage]
+    alpha = default_alpha if args.alpha is None else args.alpha
+    exo = default_exo if args.exo is None else args.exo
+    steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
+    run = _make_run_config(args, _ppo_config(args, steps), args.stage, alpha, exo, args.init_checkpoint)
+    if run.init_checkpoint is not None:
+        # Pin the step now: the source run may go on and write newer checkpoints.
+        directory, step = checkpoint.resolve_checkpoint(run.init_checkpoint)
+        run = dataclasses.replace(run, init_checkpoint=str(directory / str(step)))
+    output_dir = Path(args.output_dir or Path("runs") / _stage_name(args.stage, run.env.alpha_value))
+    _enable_compilation_cache()
+    train_stage(run, output_dir, resume=args.resume, overwrite=args.overwrite, progress=progress)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""MJX against native MuJoCo on the same model, controls and start state (tests and benchmarks use it)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+def standing_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """myolegs26's default pose lowered until the lowest foot sphere touches the floor."""
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    spheres = [i for i in range(m.ngeom) if m.geom(i).name.startswith("contact_")]
+    lowest = min(d.geom_xpos[i, 2] - m.geom_size[i, 0] for i in spheres)
+    d.qpos[2] -= lowest - 1e-3
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def random_controls(m: mujoco.MjModel, n_control: int, n_substeps: int, seed: int = 0) -> np.ndarray:
+    """Random excitations in [0, 1] (exo in [-1, 0]) held for `n_substeps`: `[n_control, nu]`."""
+    rng = np.random.default_rng(seed)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    return lo + (hi - lo) * rng.uniform(size=(n_control, m.nu))
+
+
+def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 40, seed: int = 0) -> dict:
+    """Max |qpos| and |qvel| differences between jit(mjx.step) and mujoco.mj_step after each control step.
+
+    Runs in the dtype JAX is configured for (enable x64 for a float64 comparison).
+    """
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    d = standing_data(m)
+    mx = mjx.put_model(m, impl="jax")
+    # forward() fixes the index dtypes of put_data's output to what step() returns (int64 under x64).
+    dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
+
+    @jax.jit
+    def control_step(dx, ctrl):
+        dx = dx.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, n_substeps, lambda _, x: mjx.step(mx, x), dx)
+
+    ctrls = random_controls(m, n_control, n_substeps, seed)
+    qpos_err, qvel_err, finite = [], [], True
+    for c in ctrls:
+        d.ctrl[:] = c
+        for _ in range(n_substeps):
+            mujoco.mj_step(m, d)
+        dx = control_step(dx, jnp.asarray(c, dx.qpos.dtype))
+        q, v = np.asarray(dx.qpos), np.asarray(dx.qvel)
+        finite &= bool(np.isfinite(q).all() and np.isfinite(v).all())
+        qpos_err.append(float(np.abs(q - d.qpos).max()))
+        qvel_err.append(float(np.abs(v - d.qvel).max()))
+    return {"qpos_err": qpos_err, "qvel_err": qvel_err, "finite": finite, "dtype": str(dx.qpos.dtype)}
