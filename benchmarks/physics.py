@@ -171,18 +171,26 @@ def _measure_variants(envs, starts, mode: str, batch: int, args) -> tuple[list[d
         except Exception as exc:  # OOM or a backend failure: record it, try no larger batch
             run.record.update(_common.failure(exc))
             oom = run.record["status"] == "oom"
-    live = [r for r in runs if r.call is not None]
     for _ in range(max(args.repeats, 1)):
-        for run in live:
+        for run in runs:
+            if run.call is None:
+                continue
             t0 = time.perf_counter()
-            run.data, seconds = _common.time_block(
-                run.call, run.data, start=run.next_index, steps=run.record["timed_calls"]
-            )
+            try:
+                run.data, seconds = _common.time_block(
+                    run.call, run.data, start=run.next_index, steps=run.record["timed_calls"]
+                )
+            except Exception as exc:  # e.g. out of memory at run time rather than compile time
+                run.record.update(_common.failure(exc))
+                run.call = run.data = None
+                oom = oom or run.record["status"] == "oom"
+                continue
             run.next_index += run.record["timed_calls"]
             run.blocks.append(seconds)
             run.record["run_s"] += time.perf_counter() - t0
-    for run in live:
-        _finish(run, batch)
+    for run in runs:
+        if run.call is not None:
+            _finish(run, batch)
     return [r.record for r in runs], oom
 
 
@@ -228,6 +236,8 @@ def _finish(run: _Run, batch: int) -> None:
         physics_steps_per_s_per_env=rate / batch,
         realtime_factor_per_env=rate / batch * r.pop("sim_dt"),
         nonfinite_envs=int((~finite).sum()),
+        # A variant that blows up (NaN) runs different arithmetic: its rate says nothing.
+        valid=bool(finite.all()),
         final_mean_pelvis_height=float(np.nanmean(np.asarray(data.qpos[:, 2]))),
     )
     run.data = None  # free the device buffers before the next batch size

@@ -118,15 +118,22 @@ class Checkpointer:
         if step is None:
             raise CheckpointError(f"no checkpoint in {self.directory}")
         abstract = {name: _abstract(tree) for name, tree in _state_items(template).items()}
-        restored = self._manager.restore(
-            step, args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in abstract.items()})
-        )
+        try:
+            restored = self._manager.restore(
+                step, args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in abstract.items()})
+            )
+            env_state = _unpack(restored["env_state"], template.env_state)
+        except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
+            raise CheckpointError(
+                f"could not restore {str(self.directory / str(step))!r} into this run's state (written by "
+                f"another version of mjx_gait, MuJoCo or brax?): {type(exc).__name__}: {exc}"
+            ) from exc
         loop = restored["loop"]
         return ppo.TrainState(
             params=restored["params"],
             opt_state=restored["opt_state"],
             normalizer=restored["normalizer"],
-            env_state=_unpack(restored["env_state"], template.env_state),
+            env_state=env_state,
             rng=loop["rng"],
             iteration=loop["iteration"],
             env_steps=loop["env_steps"],

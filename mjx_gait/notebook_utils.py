@@ -240,26 +240,26 @@ def plot_reference_gait(ref: reference_lib.ReferenceGait, n: int = 201) -> Figur
     roll / pitch / yaw and forward velocity."""
     phase = np.linspace(0.0, 1.0, n)
     q = np.degrees(np.asarray(ref.qpos(phase)))
-    joints = _sided_joints(ref)
-    fig, axes = _figure(2, 3)
-    for ax, joint in zip(axes.flat, joints, strict=False):
-        for side, leg in (("r", "right"), ("l", "left")):
-            name = f"{joint}_{side}"
-            if name in ref.joint_names:
-                ax.plot(100 * phase, q[:, ref.index(name)], LEG_STYLES[leg], color=LEG_COLORS[leg], label=leg)
+    joints = _joint_panels(ref)
+    fig, axes = _figure(math.ceil((len(joints) + 1) / 3), 3)
+    for ax, (joint, names) in zip(axes.flat, joints.items(), strict=False):
+        for leg, name in names.items():
+            style, color = LEG_STYLES.get(leg, "-"), LEG_COLORS.get(leg, "k")
+            ax.plot(100 * phase, q[:, ref.index(name)], style, color=color, label=leg)
         ax.set_title(joint.replace("_", " "), fontsize=9)
         ax.set_ylabel("angle [deg]")
-    ax = axes.flat[len(joints)] if len(joints) < axes.size else axes.flat[-1]
+    ax = axes.flat[len(joints)]
     euler = np.degrees(np.asarray(ref.pelvis_euler(phase)))
     for i, label in enumerate(("roll", "pitch", "yaw")):
         ax.plot(100 * phase, euler[:, i], label=label)
-    speed = np.asarray(ref.pelvis_forward_velocity(phase))
     twin = ax.twinx()
-    twin.plot(100 * phase, speed, "k:", label="forward speed")
-    twin.set_ylabel("pelvis speed [m/s]")
+    twin.plot(100 * phase, np.asarray(ref.pelvis_forward_velocity(phase)), "k:")
+    twin.set_ylabel("forward speed (dotted) [m/s]")
     ax.set_title("pelvis", fontsize=9)
     ax.set_ylabel("angle [deg]")
     ax.legend(fontsize=6, loc="upper left")
+    for unused in axes.flat[len(joints) + 1 :]:
+        unused.set_visible(False)
     axes.flat[0].legend(fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("gait phase [% from right heel strike]")
@@ -271,13 +271,13 @@ def plot_reference_gait(ref: reference_lib.ReferenceGait, n: int = 201) -> Figur
     return fig
 
 
-def _sided_joints(ref: reference_lib.ReferenceGait) -> list[str]:
-    out = []
+def _joint_panels(ref: reference_lib.ReferenceGait) -> dict[str, dict[str, str]]:
+    """{joint: {"right": name, "left": name}} for joints "<joint>_r" / "_l", {name: {"": name}} for others."""
+    panels: dict[str, dict[str, str]] = {}
     for name in ref.joint_names:
-        base = name.rsplit("_", 1)[0]
-        if base not in out:
-            out.append(base)
-    return out
+        joint, side = (name[:-2], name[-1]) if name.endswith(("_r", "_l")) else (name, "")
+        panels.setdefault(joint, {})[{"r": "right", "l": "left"}.get(side, "")] = name
+    return panels
 
 
 def plot_feet_paths(model: mujoco.MjModel, ref: reference_lib.ReferenceGait, n: int = 201) -> Figure:
@@ -302,10 +302,14 @@ def plot_feet_paths(model: mujoco.MjModel, ref: reference_lib.ReferenceGait, n: 
     return fig
 
 
-def plot_reward_terms(history: Sequence[Mapping[str, np.ndarray]], dt: float, labels=None) -> Figure:
-    """Every `reward/<term>` and the total `reward` over control steps, one line per env.
+def plot_reward_terms(
+    history: Sequence[Mapping[str, np.ndarray]], dt: float, labels=None, dones=None
+) -> Figure:
+    """Every `reward/<term>` (unweighted) and the total `reward` over control steps, one line per env
+    (the median and 10-90 % band over more than 8 envs).
 
-    history: `State.metrics` of each step (values [B]); labels: one legend label per env."""
+    history: `State.metrics` of each step (values [B]); labels: one legend label per env; dones: `State.done`
+    of each step ([B]), marked on the total where an episode ended (up to 8 envs; the env restarts)."""
     keys = sorted(k for k in history[0] if k.startswith("reward/")) + ["reward"]
     t = dt * (np.arange(len(history)) + 1)
     fig, axes = _figure(1, len(keys), panel=(2.8, 2.4), sharex=True)
@@ -320,8 +324,13 @@ def plot_reward_terms(history: Sequence[Mapping[str, np.ndarray]], dt: float, la
             ax.plot(t, mid, lw=1.2, label=f"median of {values.shape[1]} envs")
         ax.set_title(key, fontsize=9)
         ax.set_xlabel("time [s]")
+    if dones is not None and np.shape(dones[0])[0] <= 8:
+        ended = np.stack([np.asarray(d) for d in dones]) > 0  # [T, B]
+        total = np.stack([np.asarray(h["reward"]) for h in history])
+        steps, envs = np.nonzero(ended)
+        axes[0, -1].plot(t[steps], total[steps, envs], "kx", ms=4, label="episode ended")
     axes[0, 0].set_ylabel("per control step")
-    if labels is not None or np.shape(history[0][keys[0]])[0] > 8:
+    if labels is not None or dones is not None or np.shape(history[0][keys[0]])[0] > 8:
         axes[0, -1].legend(fontsize=6)
     return fig
 
@@ -425,7 +434,7 @@ def show_image(pixels: np.ndarray) -> None:
 
 
 def show_media(path: str | os.PathLike | None) -> None:
-    """Display a written video (.mp4 embedded, .gif as an image) or image; nothing for None."""
+    """Display a written video (.mp4 embedded, .gif as an image) or image; a note for None (skipped)."""
     from IPython.display import Image, Video, display
 
     if path is None:
