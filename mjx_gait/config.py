@@ -33,13 +33,14 @@ class RunConfig:
     """One training stage. Stored as JSON in the run directory and in every checkpoint."""
 
     stage: str = "baseline"
-    """One of `STAGES`: baseline (alpha 1, no exo), weakness (no exo, from a checkpoint), exo (with exo)."""
+    """One of `STAGES`: baseline (alpha 1, no exo), weakness (no exo), exo (with the exo)."""
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=lambda: PRESETS["tiny"])
     seed: int = 0
     """Seed of network init, env resets and every later random draw; >= 0."""
     init_checkpoint: str | None = None
-    """Checkpoint whose networks and normalizer start this stage; required by the weakness and exo stages."""
+    """Checkpoint whose networks and normalizer start this stage (paper: the weakness stages start from
+    the baseline, the exo stage from alpha 0.5; the CLI requires it there, `train_stage` does not)."""
     checkpoint_every: int = 10
     """Iterations between checkpoints (one is always written at the end)."""
     keep_checkpoints: int = 3
@@ -69,11 +70,6 @@ class RunConfig:
             _require(
                 self.env.exo == (self.stage == "exo"),
                 f"stage {self.stage!r} needs exo={self.stage == 'exo'}, got exo={self.env.exo}",
-            )
-            _require(
-                self.init_checkpoint is not None,
-                f"stage {self.stage!r} fine-tunes a trained policy: it needs init_checkpoint (paper: "
-                f"{'the baseline' if self.stage == 'weakness' else 'the alpha-0.5 weakness'} run)",
             )
 
     @property

@@ -186,7 +186,9 @@ def train_stage(
         else:
             state = _initial_state(run, env, init_fn, log)
         wall_before = 0.0 if metadata is None else float(metadata.get("wall_time_s", 0.0))
-        state = jax.block_until_ready(checkpoint.strong_types(state))
+        # Strongly typed and committed to the device, as a restored state is: a fresh and a resumed run
+        # then lower to the same program (and a resume finds it in the compilation cache).
+        state = jax.block_until_ready(jax.device_put(checkpoint.strong_types(state), jax.devices()[0]))
         init_s = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -628,7 +630,7 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
             keep_checkpoints=args.keep_checkpoints,
         )
     except ValueError as exc:
-        raise RunError(str(exc).replace("init_checkpoint", "--init-checkpoint PATH")) from exc
+        raise RunError(str(exc)) from exc
 
 
 def _enable_compilation_cache() -> None:
@@ -689,6 +691,11 @@ def _run(args) -> None:
     exo = default_exo if args.exo is None else args.exo
     steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
     run = _make_run_config(args, _ppo_config(args, steps), args.stage, alpha, exo, args.init_checkpoint)
+    if run.stage != "baseline" and run.init_checkpoint is None:
+        source = "the baseline run" if run.stage == "weakness" else "the alpha-0.5 weakness run"
+        raise RunError(
+            f"--stage {run.stage} needs --init-checkpoint PATH: it fine-tunes {source} (paper Method)"
+        )
     if run.init_checkpoint is not None:
         # Pin the step now: the source run may go on and write newer checkpoints.
         directory, step = checkpoint.resolve_checkpoint(run.init_checkpoint)
