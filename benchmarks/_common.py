@@ -308,19 +308,18 @@ def reset_states(env, size: int, seed: int) -> StartStates:
     return StartStates.from_data(jax.jit(jax.vmap(env.reset))(keys).pipeline_state)
 
 
-def batched_data(sys, starts: StartStates, batch: int):
-    """A fresh `mjx.Data` for `sys` with leading axis `batch`, env i at start state i mod P.
+def batched_data(env, starts: StartStates, batch: int):
+    """A fresh `mjx.Data` of `env` with leading axis `batch`, env i at start state i mod P.
 
     Derived quantities are left at make_data's zeros: the first `mjx.step` recomputes them, so the
     same start states serve every solver variant (whose constraint arrays may differ in size).
     """
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
 
     idx = np.arange(batch) % starts.size
-    d = mjx.make_data(sys)
-    d = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), d)
+    with env.sized_for(batch):  # impl="warp": one contact buffer shared by the batch
+        d = jax.jit(jax.vmap(lambda _: env.make_data()))(jnp.arange(batch))
     return d.replace(
         qpos=jnp.asarray(starts.qpos[idx], d.qpos.dtype),
         qvel=jnp.asarray(starts.qvel[idx], d.qvel.dtype),
@@ -339,15 +338,17 @@ def random_controls(mj_model, key, num: int, batch: int, dtype) -> list:
 
 
 def tile_batch(tree, batch: int):
-    """Repeat a batched pytree `[P, ...]` to `[batch, ...]` (row i = row i mod P)."""
-    import jax
+    """Repeat a batched pytree `[P, ...]` to `[batch, ...]` (row i = row i mod P). Not for impl="warp"
+    states, whose shared contact buffer is sized for P envs: reset those at `batch` instead."""
+    from mjx_gait import env as env_lib
 
-    leaves = jax.tree.leaves(tree)
+    leaves = []
+    env_lib.map_per_env(leaves.append, tree)
     size = leaves[0].shape[0]
     if any(np.ndim(x) == 0 or x.shape[0] != size for x in leaves):
-        raise ValueError("every leaf needs the same leading batch axis")
+        raise ValueError("every per-env leaf needs the same leading batch axis")
     idx = np.arange(batch) % size
-    return jax.tree.map(lambda x: x[idx], tree)
+    return env_lib.map_per_env(lambda x: x[idx], tree)
 
 
 def finish(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:

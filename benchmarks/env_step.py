@@ -93,7 +93,12 @@ def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | Non
 
 
 def _measure(env, step, start_state, batch: int, args) -> dict:
-    state = _common.tile_batch(start_state, batch)
+    if env.impl == "warp":  # its shared contact buffer must be sized for `batch`: reset at that size
+        wrapped = env_lib.wrap_for_training(env, args.episode_length)
+        keys = jax.random.key_data(jax.random.split(jax.random.key(args.seed), batch))
+        state = jax.jit(wrapped.reset)(keys)
+    else:
+        state = _common.tile_batch(start_state, batch)
     keys = jax.random.split(jax.random.key(args.seed + batch), 4)
     actions = [jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0) for k in keys]
     compiled, compile_s = _common.compile_aot(step, state, actions[0])

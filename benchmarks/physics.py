@@ -199,7 +199,7 @@ def _prepare(run: _Run, env, starts, mode: str, batch: int, args) -> None:
     n_sub = env.config.n_substeps
     per_call = 1 if mode == "step" else n_sub
     calls = max(1, math.ceil(args.steps / per_call))
-    data = _common.batched_data(env.sys, starts, batch)
+    data = _common.batched_data(env, starts, batch)
     key = jax.random.key(args.seed + batch)
     ctrls = _common.random_controls(env.mj_model, key, 4, batch, data.ctrl.dtype)
     fn = jax.jit(make_physics_fn(env.sys, mode, n_sub), donate_argnums=0)

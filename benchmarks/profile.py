@@ -161,7 +161,7 @@ def run(args: argparse.Namespace) -> list[dict]:
 
 def _profile(env, start, starts, stage_fns, scan_fn, batch: int, args) -> dict:
     n_sub = env.config.n_substeps
-    data = _common.batched_data(env.sys, starts, batch)
+    data = _common.batched_data(env, starts, batch)
     ctrl = _common.random_controls(env.mj_model, jax.random.key(args.seed), 1, batch, data.ctrl.dtype)[0]
     data = data.replace(ctrl=ctrl)
     out = {"dtype": str(data.qpos.dtype)}
@@ -246,11 +246,11 @@ def _compile_sweep(env, starts, batch: int, args) -> dict:
     """Compile time only (no run) of the control-step scan vs batch size and vs substeps per scan."""
     vs_batch, vs_substeps = {}, {}
     for b in [int(x) for x in args.compile_batch_sizes.split(",") if x.strip()]:
-        d = _common.batched_data(env.sys, starts, b)
+        d = _common.batched_data(env, starts, b)
         # A fresh function each time, so no in-memory cache entry is reused.
         fn = jax.jit(physics.make_physics_fn(env.sys, "scan", env.config.n_substeps))
         vs_batch[b] = round(_common.compile_aot(fn, d, d.ctrl)[1], 3)
-    d = _common.batched_data(env.sys, starts, batch)
+    d = _common.batched_data(env, starts, batch)
     for n in [int(x) for x in args.compile_substeps.split(",") if x.strip()]:
         fn = jax.jit(physics.make_physics_fn(env.sys, "scan", n))
         vs_substeps[n] = round(_common.compile_aot(fn, d, d.ctrl)[1], 3)

@@ -1,7 +1,8 @@
 """The gait imitation environment: one MJX musculoskeletal model, brax `Env` API, paper eqs. 3-4 reward.
 
-Written for one environment; batch it with brax's wrappers (`brax.envs.wrappers.training.wrap`, or
-`wrap_for_training` below, which also batches weakness levels as model parameters). Design after
+Written for one environment; batch it with `wrap_for_training` below (brax's Vmap -> Episode ->
+AutoReset wrappers, made safe for impl="warp", whose contact buffer is one for all envs; it also
+batches weakness levels as model parameters). Design after
 MuJoCo Playground's locomotion envs (ids looked up once, reward terms as pure functions, every term
 logged) and the paper's MyoAssist set-up (30 Hz control, 1200 Hz physics, reference-state init).
 
@@ -21,6 +22,7 @@ the current phase (10), the strength scales of the 26 muscles and the exo comman
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 from collections.abc import Mapping
@@ -30,6 +32,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from brax.envs.base import Env, State
+from brax.envs.wrappers import training as brax_training
 from flax import struct
 from mujoco import mjx
 
@@ -69,13 +72,19 @@ class EnvConfig:
     """Structural/solver options; its timestep is replaced by `sim_dt`."""
     record_every: int = 4
     """Substeps between samples of `step_with_trace` (4 -> 300 Hz at 1200 Hz physics)."""
+    warp_max_envs: int = 32768
+    """impl="warp": MJX-Warp allocates one contact buffer for all envs together, sized for this many
+    envs (contacts per env x warp_max_envs) where a reset is not traced through this module's
+    wrappers, which size it for their batch (its cost grows with its size). Ignored by impl="jax"."""
 
     def __post_init__(self):
         if isinstance(self.alpha, Mapping):
             object.__setattr__(self, "alpha", tuple(sorted(self.alpha.items())))
         model_lib.strength_scale(self.alpha_value)  # validates
         if not (0.0 < self.sim_dt <= self.ctrl_dt):
-            raise ValueError(f"need 0 < sim_dt <= ctrl_dt, got sim_dt={self.sim_dt!r}, ctrl_dt={self.ctrl_dt!r}")
+            raise ValueError(
+                f"need 0 < sim_dt <= ctrl_dt, got sim_dt={self.sim_dt!r}, ctrl_dt={self.ctrl_dt!r}"
+            )
         ratio = self.ctrl_dt / self.sim_dt
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(f"ctrl_dt / sim_dt must be an integer, got {ratio:.6f}")
@@ -87,6 +96,8 @@ class EnvConfig:
             raise ValueError(f"critic_obs must be one of {CRITIC_OBS}, got {self.critic_obs!r}")
         if self.impl not in IMPLS:
             raise ValueError(f"impl must be one of {IMPLS}, got {self.impl!r}")
+        if not (isinstance(self.warp_max_envs, int) and self.warp_max_envs >= 1):
+            raise ValueError(f"warp_max_envs must be an integer >= 1, got {self.warp_max_envs!r}")
         if not (isinstance(self.record_every, int) and self.record_every >= 1):
             raise ValueError(f"record_every must be an integer >= 1, got {self.record_every!r}")
         if self.min_pelvis_height < 0 or self.max_joint_error <= 0:
@@ -118,6 +129,20 @@ class Trace:
     pelvis_pos: jax.Array  # [S, 3]
 
 
+def resolve_impl(impl: str) -> str:
+    """ "auto": "warp" on an NVIDIA GPU with warp-lang installed (2-3x faster there, and closer to native
+    MuJoCo in float32), else "jax". Other values are checked and returned."""
+    if impl == "auto":
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            return "jax"
+        return "warp" if jax.default_backend() == "gpu" else "jax"
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS} or 'auto', got {impl!r}")
+    return impl
+
+
 def put_model(m: mujoco.MjModel, impl: str = "jax"):
     """`mjx.put_model`, falling back to impl="jax" with a warning when warp-lang is missing."""
     if impl == "warp":
@@ -126,7 +151,16 @@ def put_model(m: mujoco.MjModel, impl: str = "jax"):
         except ImportError:
             log.warning("impl='warp' needs warp-lang (pip install 'mjx_gait[warp]'); falling back to 'jax'")
             impl = "jax"
-    return mjx.put_model(m, impl=impl)
+    sys = mjx.put_model(m, impl=impl)
+    if sys.impl == mjx.Impl.WARP:
+        # The solver runs a fixed, small number of iterations on purpose (ModelOptions.iterations; its
+        # float32 accuracy is tested): keep warp's overflow warnings except "iterations limit reached".
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        opt = sys.opt._impl
+        quiet = opt.warn_overflow & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        sys = sys.replace(opt=sys.opt.replace(_impl=opt.replace(warn_overflow=int(quiet))))
+    return sys
 
 
 class GaitEnv(Env):
@@ -138,7 +172,13 @@ class GaitEnv(Env):
             exo=config.exo, alpha=config.alpha_value, **dataclasses.asdict(config.model_options)
         )
         self.sys = put_model(self.mj_model, config.impl)
+        self.impl = "warp" if self.sys.impl == mjx.Impl.WARP else "jax"
         m = self.mj_model
+        # Per-env capacity: MJX-JAX's fixed contact count and a bound on constraint rows (MJX-Warp).
+        jax_data = mjx.make_data(m, impl="jax", device=jax.devices("cpu")[0])
+        self.max_contacts = int(jax_data._impl.contact.dist.shape[0])
+        self.max_constraint_rows = constraint_rows_bound(m, self.max_contacts)
+        self._num_envs: int | None = None  # set while a batched reset is traced (`sized_for`)
         self._muscle_ids = model_lib.muscle_ids(m)
         self._base_gainprm = np.array(m.actuator_gainprm)
         self._base_biasprm = np.array(m.actuator_biasprm)
@@ -154,12 +194,9 @@ class GaitEnv(Env):
         self.reference = ref
         self._ref_qadr = np.array([m.jnt_qposadr[jid(n)] for n in ref.joint_names])
         self._ref_dadr = np.array([m.jnt_dofadr[jid(n)] for n in ref.joint_names])
-        self._metric_dadr = np.array(
-            [m.jnt_dofadr[jid(f"{j}_{s}")] for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
-        )
-        self._metric_qadr = np.array(
-            [m.jnt_qposadr[jid(f"{j}_{s}")] for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
-        )
+        metric_joints = [f"{j}_{s}" for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
+        self._metric_dadr = np.array([m.jnt_dofadr[jid(n)] for n in metric_joints])
+        self._metric_qadr = np.array([m.jnt_qposadr[jid(n)] for n in metric_joints])
         self._rho = float(ref.speed_scale(config.target_speed))
         self._period = float(ref.period)
         self._table = reference_lib.make_reference_table(m, ref, num_phases=200)
@@ -203,13 +240,30 @@ class GaitEnv(Env):
         """Gait phase in [0, 1). The start phase is encoded as the start time, so auto-reset restores it."""
         return jnp.mod(data.time * self._rho / self._period, 1.0)
 
+    def make_data(self) -> mjx.Data:
+        """One env's zero `mjx.Data` (traceable; vmap it for a batch)."""
+        if self.impl == "warp":
+            naconmax = self.max_contacts * (self._num_envs or self.config.warp_max_envs)
+            return mjx.make_data(self.mj_model, impl="warp", naconmax=naconmax,
+                                 njmax=self.max_constraint_rows)
+        return mjx.make_data(self.sys)
+
+    @contextlib.contextmanager
+    def sized_for(self, num_envs: int):
+        """While tracing a reset of `num_envs` envs: size impl="warp"'s shared contact buffer for them."""
+        previous, self._num_envs = self._num_envs, int(num_envs)
+        try:
+            yield
+        finally:
+            self._num_envs = previous
+
     def reset(self, rng: jax.Array) -> State:
         """Reference-state initialization at a uniformly random phase, activations at 0."""
         phase0 = jax.random.uniform(rng, ())
         qpos = self._table.qpos_at(phase0)
         qpos = qpos.at[0].set(0.0)  # start every episode at x = 0
         qvel = self._table.qvel_at(phase0) * self._rho  # the table is at the reference's own speed
-        data = mjx.make_data(self.sys)
+        data = self.make_data()
         data = data.replace(
             qpos=qpos.astype(data.qpos.dtype),
             qvel=qvel.astype(data.qvel.dtype),
@@ -250,7 +304,7 @@ class GaitEnv(Env):
             d, bad = carry
             nd = mjx.step(self.sys, d)
             ok = jnp.isfinite(nd.qpos).all() & jnp.isfinite(nd.qvel).all() & jnp.isfinite(nd.act).all()
-            nd = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nd, d)
+            nd = nd.where(~ok, d)  # not tree.map: MJX-Warp's contact buffers are shared by all envs
             return (nd, bad | ~ok), (self._sample(nd) if record else None)
 
         k, n = self.config.record_every, self.config.n_substeps
@@ -423,10 +477,94 @@ def make_env(*, exo: bool = False, alpha: float | Mapping[str, float] = 1.0, **o
     return GaitEnv(EnvConfig(exo=exo, alpha=alpha, **options))
 
 
-def wrap_for_training(env: GaitEnv, episode_length: int | None = None, alphas=None):
-    """brax's Vmap (or per-env strength) -> Episode -> AutoReset wrappers."""
-    from brax.envs.wrappers.training import wrap
+def constraint_rows_bound(m: mujoco.MjModel, max_contacts: int) -> int:
+    """Most constraint rows one env can have: equalities, limits, friction loss and every contact."""
+    eq_rows = {mujoco.mjtEq.mjEQ_CONNECT: 3, mujoco.mjtEq.mjEQ_WELD: 6, mujoco.mjtEq.mjEQ_JOINT: 1,
+               mujoco.mjtEq.mjEQ_TENDON: 1}
+    rows = sum(eq_rows.get(mujoco.mjtEq(t), 6) for t in m.eq_type)
+    rows += int(m.jnt_limited.sum() + m.tendon_limited.sum() + (m.dof_frictionloss > 0).sum())
+    rows += int((m.tendon_frictionloss > 0).sum())
+    condim = int(max(m.geom_condim.max(initial=1), m.pair_dim.max(initial=1)))
+    per_contact = condim if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else max(1, 2 * (condim - 1))
+    return rows + max_contacts * per_contact
 
-    randomization_fn = None if alphas is None else env.strength_randomization(alphas)
-    return wrap(env, episode_length=episode_length or env.config.episode_length, action_repeat=1,
-                randomization_fn=randomization_fn)
+
+def _shared_leaf(path) -> bool:
+    """Whether an MJX-Warp Data leaf is one buffer for all envs (the contact arrays), not one per env."""
+    from mujoco.mjx._src.types import tree_path_to_attr_str
+    from mujoco.mjx.warp import types as mjxw_types
+
+    return not mjxw_types._BATCH_DIM["Data"].get(tree_path_to_attr_str(path), True)
+
+
+def _map_data_aware(fn, *trees):
+    """`jax.tree.map(fn, *trees)`, except that leaves of an MJX-Warp `mjx.Data` shared by all envs (its
+    contact buffers) pass through from the last tree unchanged."""
+    def visit(*nodes):
+        if not isinstance(nodes[-1], mjx.Data):
+            return fn(*nodes)
+        warp = nodes[-1].impl == mjx.Impl.WARP
+        return jax.tree_util.tree_map_with_path(
+            lambda path, *x: x[-1] if warp and _shared_leaf(path) else fn(*x), *nodes)
+
+    return jax.tree.map(visit, *trees, is_leaf=lambda x: isinstance(x, mjx.Data))
+
+
+def where_done(done: jax.Array, x, y):
+    """Per env of a batch `[B, ...]`: x where done, else y (brax's auto-reset rule: leaves without the
+    batch axis keep y). MJX-Warp's shared contact buffers keep y, as `mjx.Data.where` does in a vmap."""
+    def pick(a, b):
+        if done.ndim and (b.ndim == 0 or b.shape[0] != done.shape[0]):
+            return b
+        return jnp.where(jnp.reshape(done, done.shape + (1,) * (b.ndim - done.ndim)), a, b)
+
+    return _map_data_aware(pick, x, y)
+
+
+def map_per_env(fn, tree):
+    """`jax.tree.map(fn, tree)` over the per-env leaves of a batched tree (e.g. to tile or index envs);
+    MJX-Warp's shared contact buffers are left as they are."""
+    return _map_data_aware(fn, tree)
+
+
+def _sized_reset(wrapper, rng: jax.Array, reset):
+    gait = wrapper.env.unwrapped if isinstance(wrapper.env.unwrapped, GaitEnv) else None
+    with gait.sized_for(rng.shape[0]) if gait else contextlib.nullcontext():
+        return reset(rng)
+
+
+class VmapWrapper(brax_training.VmapWrapper):
+    """brax's VmapWrapper; a GaitEnv's impl="warp" buffers are sized for the batch being reset."""
+
+    def reset(self, rng: jax.Array) -> State:
+        return _sized_reset(self, rng, super().reset)
+
+
+class DomainRandomizationVmapWrapper(brax_training.DomainRandomizationVmapWrapper):
+    """brax's DomainRandomizationVmapWrapper; impl="warp" buffers sized as in `VmapWrapper`."""
+
+    def reset(self, rng: jax.Array) -> State:
+        return _sized_reset(self, rng, super().reset)
+
+
+class AutoResetWrapper(brax_training.AutoResetWrapper):
+    """brax's AutoResetWrapper, merging with `where_done` so that it also serves impl="warp"."""
+
+    def step(self, state: State, action: jax.Array) -> State:
+        if "steps" in state.info:
+            steps = state.info["steps"]
+            state.info.update(steps=jnp.where(state.done, jnp.zeros_like(steps), steps))
+        state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+        pipeline_state = where_done(state.done, state.info["first_pipeline_state"], state.pipeline_state)
+        obs = where_done(state.done, state.info["first_obs"], state.obs)
+        return state.replace(pipeline_state=pipeline_state, obs=obs)
+
+
+def wrap_for_training(env: GaitEnv, episode_length: int | None = None, alphas=None):
+    """brax's Vmap (or per-env strength) -> Episode -> AutoReset wrappers (the warp-safe AutoReset)."""
+    if alphas is None:
+        wrapped = VmapWrapper(env)
+    else:
+        wrapped = DomainRandomizationVmapWrapper(env, env.strength_randomization(alphas))
+    wrapped = brax_training.EpisodeWrapper(wrapped, episode_length or env.config.episode_length, 1)
+    return AutoResetWrapper(wrapped)

@@ -430,7 +430,9 @@ def describe(m: mujoco.MjModel) -> dict:
         "nv": int(m.nv),
         "nu": int(m.nu),
         "neq": int(m.neq),
-        "contact_geoms": [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]],
+        "contact_geoms": [
+            m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]
+        ],
         "mass_kg": float(m.body_mass.sum()),
         "timestep": float(m.opt.timestep),
         "fmax_right_N": dict(zip(RIGHT_MUSCLES, fmax[:13].round(1).tolist(), strict=True)),

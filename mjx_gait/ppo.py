@@ -41,6 +41,7 @@ from brax.training.acme import running_statistics
 from brax.training.types import UInt64
 
 from mjx_gait import losses, networks
+from mjx_gait.env import AutoResetWrapper, DomainRandomizationVmapWrapper, VmapWrapper
 
 Metrics = dict[str, jax.Array]
 
@@ -282,12 +283,12 @@ def wrap_for_training(
 ) -> Wrapper:
     """brax's `training.wrap` (Vmap -> Episode -> AutoReset) with FinalObservationWrapper before AutoReset."""
     if randomization_fn is None:
-        env = brax_training.VmapWrapper(env)
+        env = VmapWrapper(env)
     else:
-        env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        env = DomainRandomizationVmapWrapper(env, randomization_fn)
     env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
     env = FinalObservationWrapper(env)
-    return brax_training.AutoResetWrapper(env)
+    return AutoResetWrapper(env)
 
 
 def agent_layout(env: Env) -> dict[str, np.ndarray]:
@@ -462,6 +463,27 @@ def _override_params(fresh: dict, given: Mapping | None) -> dict:
                 )
         params[name] = jax.tree.map(lambda want, have: jnp.asarray(have, want.dtype), fresh[name], tree)
     return params
+
+
+def release_constant_features(normalizer, min_std: float = 1e-3):
+    """A transferred normalizer with every feature that never varied (std < min_std) set to mean 0 and
+    std 1, and the number of such features per obs key.
+
+    brax floors a constant feature's std at 1e-6, so after a transfer a new value of it (stage 1's
+    strength scales are all 1; stage 2's right-leg ones are alpha) would normalize to +-obs_clip. Passed
+    through unscaled instead, it stays in range; further updates move it slowly (the count is large).
+    """
+    count = normalizer.count
+    count = (jnp.float32(count.hi) * jnp.float32(2.0**32) + jnp.float32(count.lo)
+             if isinstance(count, UInt64) else jnp.float32(count))
+    mean, std, summed, released = {}, {}, {}, {}
+    for key in normalizer.mean:
+        flat = jnp.asarray(normalizer.std[key]) < min_std
+        released[key] = int(flat.sum())
+        mean[key] = jnp.where(flat, 0.0, normalizer.mean[key])
+        std[key] = jnp.where(flat, 1.0, normalizer.std[key])
+        summed[key] = jnp.where(flat, count, normalizer.summed_variance[key])  # variance = summed / count
+    return normalizer.replace(mean=mean, std=std, summed_variance=summed), released
 
 
 def _check_normalizer(given, fresh) -> None:

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from mjx_gait import checkpoint, networks, ppo
 from mjx_gait import config as config_lib
 from mjx_gait.config import EXO_ALPHA, STAGES, STUDY_WEAKNESS_ALPHAS, RunConfig
-from mjx_gait.env import IMPLS, EnvConfig, GaitEnv
+from mjx_gait.env import IMPLS, EnvConfig, GaitEnv, resolve_impl
 
 STAGE_DEFAULTS: dict[str, tuple[float, bool]] = {
     "baseline": (1.0, False),
@@ -311,12 +311,15 @@ def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
         log(f"note: {source.path} is not the end of its run (iteration {source.metadata.get('iteration')})")
     fresh = sorted(names - set(source.params))
     unused = sorted(set(source.params) - names)
+    normalizer, released = ppo.release_constant_features(source.normalizer)
     log(
         f"transfer from {source.path}: {', '.join(shared)} and the observation normalizer copied"
         + (f"; newly initialized: {', '.join(fresh)}" if fresh else "")
         + (f"; not used here: {', '.join(unused)}" if unused else "")
+        + "; features constant in the source passed through unscaled: "
+        + ", ".join(f"{key} {n}" for key, n in sorted(released.items()))
     )
-    return {name: source.params[name] for name in shared}, source.normalizer
+    return {name: source.params[name] for name in shared}, normalizer
 
 
 def _get_dotted(tree: Mapping, name: str):
@@ -521,9 +524,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     training.add_argument(
         "--impl",
-        choices=IMPLS,
-        default="jax",
-        help="MJX implementation; warp needs NVIDIA GPUs (default: %(default)s)",
+        choices=IMPLS + ("auto",),
+        default="auto",
+        help="MJX implementation; auto: warp on an NVIDIA GPU where warp-lang is installed, else jax "
+        "(default: %(default)s)",
     )
     training.add_argument(
         "--ppo",
@@ -612,7 +616,8 @@ def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
 
 def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> RunConfig:
     try:
-        env_config = EnvConfig(exo=exo, alpha=alpha, impl=args.impl, episode_length=ppo_config.episode_length)
+        env_config = EnvConfig(exo=exo, alpha=alpha, impl=resolve_impl(args.impl),
+                               episode_length=ppo_config.episode_length)
         env_dict = _apply_overrides(config_lib.to_dict(env_config), args.env, "--env")
         env_config = config_lib.from_dict(EnvConfig, env_dict)
     except (TypeError, ValueError) as exc:

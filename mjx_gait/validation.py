@@ -24,24 +24,40 @@ def random_controls(m: mujoco.MjModel, n_control: int, n_substeps: int, seed: in
     return lo + (hi - lo) * rng.uniform(size=(n_control, m.nu))
 
 
-def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 40, seed: int = 0) -> dict:
-    """Max |qpos| and |qvel| differences between jit(mjx.step) and mujoco.mj_step after each control step.
+def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 40, seed: int = 0,
+                      impl: str = "jax") -> dict:
+    """Max |qpos| and |qvel| differences between jit(vmap(mjx.step)) (one env) and mujoco.mj_step after
+    each control step, with MJX's `impl` ("jax", or "warp" where warp-lang is installed).
 
-    Runs in the dtype JAX is configured for (enable x64 for a float64 comparison).
+    Runs in the dtype JAX is configured for (enable x64 for a float64 comparison; warp is float32).
     """
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
+    from mjx_gait.env import constraint_rows_bound
+
     d = standing_data(m)
-    mx = mjx.put_model(m, impl="jax")
-    # forward() fixes the index dtypes of put_data's output to what step() returns (int64 under x64).
-    dx = jax.jit(mjx.forward)(mx, mjx.put_data(m, d))
+    mx = mjx.put_model(m, impl=impl)
+    if impl == "warp":
+        ncon = int(mjx.make_data(m, impl="jax")._impl.contact.dist.shape[0])
+        njmax = constraint_rows_bound(m, ncon)
+        dx = jax.vmap(lambda _: mjx.make_data(m, impl="warp", naconmax=ncon, njmax=njmax))(jnp.arange(1))
+    else:
+        # forward() fixes the index dtypes of put_data's output to what step() returns (int64 under x64).
+        dx = jax.tree.map(lambda x: x[None], mjx.put_data(m, d))
+    dx = dx.replace(
+        qpos=jnp.asarray(d.qpos[None], dx.qpos.dtype),
+        qvel=jnp.asarray(d.qvel[None], dx.qvel.dtype),
+        act=jnp.asarray(d.act[None], dx.act.dtype),
+    )
+    step = jax.vmap(mjx.step, in_axes=(None, 0))
+    dx = jax.jit(jax.vmap(mjx.forward, in_axes=(None, 0)))(mx, dx)
 
     @jax.jit
     def control_step(dx, ctrl):
         dx = dx.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, n_substeps, lambda _, x: mjx.step(mx, x), dx)
+        return jax.lax.fori_loop(0, n_substeps, lambda _, x: step(mx, x), dx)
 
     ctrls = random_controls(m, n_control, n_substeps, seed)
     qpos_err, qvel_err, finite = [], [], True
@@ -49,8 +65,8 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
         d.ctrl[:] = c
         for _ in range(n_substeps):
             mujoco.mj_step(m, d)
-        dx = control_step(dx, jnp.asarray(c, dx.qpos.dtype))
-        q, v = np.asarray(dx.qpos), np.asarray(dx.qvel)
+        dx = control_step(dx, jnp.asarray(c[None], dx.qpos.dtype))
+        q, v = np.asarray(dx.qpos[0]), np.asarray(dx.qvel[0])
         finite &= bool(np.isfinite(q).all() and np.isfinite(v).all())
         qpos_err.append(float(np.abs(q - d.qpos).max()))
         qvel_err.append(float(np.abs(v - d.qvel).max()))

@@ -190,6 +190,7 @@ def test_transfer_copies_human_critic_normalizer_and_adds_fresh_exo(runs, tmp_pa
     result = train.train_stage(exo_run, tmp_path / "exo", env=env, progress=False, log=messages.append)
     assert any(
         "critic, human and the observation normalizer copied" in m and "newly initialized: exo" in m
+        and "constant in the source passed through unscaled: critic" in m
         for m in messages
     ), messages
     # One iteration later the transferred networks moved from their source, so check the start instead:

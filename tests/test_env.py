@@ -38,7 +38,8 @@ def test_reset_is_on_the_reference(exo_env, exo_env_fns):
         assert float(joint_err) < 1e-2
         obs = np.asarray(s.obs["state"])
         phase = float(exo_env.phase(d))
-        np.testing.assert_allclose(obs[63:65], [np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)], atol=1e-5)
+        angle = 2 * np.pi * phase
+        np.testing.assert_allclose(obs[63:65], [np.cos(angle), np.sin(angle)], atol=1e-5)
         np.testing.assert_allclose(obs[24], d.qpos[2], atol=1e-6)
 
 
@@ -71,8 +72,8 @@ def test_nan_ends_episode_without_propagating(exo_env, exo_env_fns):
     assert float(out.reward) == 0.0
 
 
-def test_batched_alpha_changes_right_forces_only(exo_env):
-    s = exo_env.reset(jax.random.PRNGKey(3))
+def test_batched_alpha_changes_right_forces_only(exo_env, exo_env_fns):
+    s = exo_env_fns[0](jax.random.PRNGKey(3))  # the compiled reset (an eager one dispatches op by op)
     d = s.pipeline_state.replace(act=jnp.full(26, 0.5), ctrl=jnp.zeros(exo_env.sys.nu))
     models = jax.vmap(exo_env.with_strength)(jnp.array([1.0, 0.5]))
     forces = jax.jit(jax.vmap(lambda m: mjx.forward(m, d).actuator_force, in_axes=(0,)))(models)
@@ -110,3 +111,11 @@ def test_config_validation():
 def test_muscle_order_matches_actuators(exo_env):
     names = [exo_env.mj_model.actuator(i).name for i in range(26)]
     assert tuple(names) == model_lib.MUSCLES
+
+
+def test_resolve_impl():
+    # On a CPU, "auto" is always jax (warp is the choice only on an NVIDIA GPU with warp-lang).
+    assert jax.default_backend() != "gpu" and env_lib.resolve_impl("auto") == "jax"
+    assert env_lib.resolve_impl("warp") == "warp"
+    with pytest.raises(ValueError, match=r"impl must be one of \('jax', 'warp'\) or 'auto', got 'cuda'"):
+        env_lib.resolve_impl("cuda")

@@ -428,3 +428,22 @@ def test_data_parallel_two_devices_match_one():
     # Gradient norms too: Adam and the clip would hide a gradient summed (not averaged) over devices.
     for key, (one, two) in report["metrics"].items():
         np.testing.assert_allclose(two, one, rtol=1e-4, atol=1e-5, err_msg=key)
+
+
+def test_release_constant_features_passes_new_values_through_unscaled():
+    # Stage 1: feature 0 varies, feature 1 (a strength scale) is always 1.
+    rng = np.random.default_rng(0)
+    batch = np.stack([rng.normal(3.0, 2.0, 512), np.ones(512)], axis=1).astype(np.float32)
+    state = running_statistics.init_state({"critic": jnp.zeros(2)})
+    state = running_statistics.update(state, {"critic": jnp.asarray(batch)})
+    stage2 = {"critic": jnp.array([5.0, 0.5])}  # right leg at alpha 0.5
+    before = running_statistics.normalize(stage2, state, max_abs_value=5.0)["critic"]
+    assert float(before[1]) == -5.0  # (0.5 - 1) / 1e-6, clipped: the failure being fixed
+    released, counts = ppo.release_constant_features(state)
+    assert counts == {"critic": 1}
+    after = running_statistics.normalize(stage2, released, max_abs_value=5.0)["critic"]
+    np.testing.assert_allclose(float(after[1]), 0.5, rtol=1e-6)
+    np.testing.assert_allclose(float(after[0]), (5.0 - batch[:, 0].mean()) / batch[:, 0].std(), rtol=1e-3)
+    # Later updates keep it finite and near unscaled (std from summed_variance / count = 1).
+    updated = running_statistics.update(released, {"critic": jnp.asarray(batch * [1.0, 0.5])})
+    assert 0.5 < float(updated.std["critic"][1]) <= 1.0
