@@ -529,7 +529,8 @@ def map_per_env(fn, tree):
 
 def _sized_reset(wrapper, rng: jax.Array, reset):
     gait = wrapper.env.unwrapped if isinstance(wrapper.env.unwrapped, GaitEnv) else None
-    with gait.sized_for(rng.shape[0]) if gait else contextlib.nullcontext():
+    num_envs = getattr(wrapper, "batch_size", None) or rng.shape[0]  # VmapWrapper(batch_size) splits one key
+    with gait.sized_for(num_envs) if gait else contextlib.nullcontext():
         return reset(rng)
 
 
