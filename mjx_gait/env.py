@@ -174,10 +174,7 @@ class GaitEnv(Env):
         self.sys = put_model(self.mj_model, config.impl)
         self.impl = "warp" if self.sys.impl == mjx.Impl.WARP else "jax"
         m = self.mj_model
-        # Per-env capacity: MJX-JAX's fixed contact count and a bound on constraint rows (MJX-Warp).
-        jax_data = mjx.make_data(m, impl="jax", device=jax.devices("cpu")[0])
-        self.max_contacts = int(jax_data._impl.contact.dist.shape[0])
-        self.max_constraint_rows = constraint_rows_bound(m, self.max_contacts)
+        self.max_contacts, self.max_constraint_rows = per_env_capacity(m)
         self._num_envs: int | None = None  # set while a batched reset is traced (`sized_for`)
         self._muscle_ids = model_lib.muscle_ids(m)
         self._base_gainprm = np.array(m.actuator_gainprm)
@@ -475,6 +472,13 @@ def make_env(*, exo: bool = False, alpha: float | Mapping[str, float] = 1.0, **o
     if unknown:
         raise ValueError(f"unknown env option(s) {unknown}; allowed: {sorted(allowed)}")
     return GaitEnv(EnvConfig(exo=exo, alpha=alpha, **options))
+
+
+def per_env_capacity(m: mujoco.MjModel) -> tuple[int, int]:
+    """(contacts, constraint rows) one env can have: MJX-JAX's fixed contact count and a bound on the
+    rows, which size MJX-Warp's buffers (`naconmax` is contacts x envs, `njmax` the rows)."""
+    contacts = int(mjx.make_data(m, impl="jax", device=jax.devices("cpu")[0])._impl.contact.dist.shape[0])
+    return contacts, constraint_rows_bound(m, contacts)
 
 
 def constraint_rows_bound(m: mujoco.MjModel, max_contacts: int) -> int:

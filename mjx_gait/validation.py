@@ -35,13 +35,12 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
     import jax.numpy as jnp
     from mujoco import mjx
 
-    from mjx_gait.env import constraint_rows_bound
+    from mjx_gait.env import per_env_capacity
 
     d = standing_data(m)
     mx = mjx.put_model(m, impl=impl)
     if impl == "warp":
-        ncon = int(mjx.make_data(m, impl="jax")._impl.contact.dist.shape[0])
-        njmax = constraint_rows_bound(m, ncon)
+        ncon, njmax = per_env_capacity(m)
         dx = jax.vmap(lambda _: mjx.make_data(m, impl="warp", naconmax=ncon, njmax=njmax))(jnp.arange(1))
     else:
         # forward() fixes the index dtypes of put_data's output to what step() returns (int64 under x64).
