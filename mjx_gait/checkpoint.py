@@ -13,13 +13,21 @@ A run directory:
         params/            {"human": ..., ["exo": ...,] "critic": ...}
         opt_state/         Adam state over all params
         normalizer/        running mean/std of the policy and critic observations
-        env_state/         the batched, wrapped env state (mjx.Data of every env, episode counters)
+        env_state/         only in a full checkpoint: the batched, wrapped env state (mjx.Data of
+                           every env, episode counters)
         loop/              {"rng", "iteration", "env_steps"}
         config/            RunConfig as JSON (the one the state was trained with)
-        metadata/          iteration, env_steps, num_iterations, finished, wall_time_s, versions
+        metadata/          iteration, env_steps, num_iterations, finished, wall_time_s, versions,
+                           env_state (bool), checksums (sha256 of every stored array item)
 
-The env state is stored, so a resumed run continues the exact trajectory: same episodes in flight,
-same random stream, bit-identical parameters to an uninterrupted run (on the same device and build).
+Compact checkpoints (the default) leave the env state out: a 4096-env GPU run's env state is about
+240 MB, its networks, Adam state and normalizer well under 1 MB. Resuming from one restarts every env
+from a fresh reset, so the run continues its counters, networks and curve but not the exact trajectory.
+A full checkpoint (`RunConfig.checkpoint_env_state`) keeps the env state: a resumed run then continues
+the exact trajectory, bit-identical to an uninterrupted one (on the same device and build).
+
+Every restore recomputes the checksums of the items it reads and refuses a checkpoint whose bytes
+changed since it was written.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import csv
 import dataclasses
 import datetime
 import functools
+import hashlib
 import json
 import logging
 import math
@@ -51,8 +60,6 @@ from mjx_gait import ppo
 CHECKPOINTS = "checkpoints"
 RUN_CONFIG = "run_config.json"
 PROGRESS_CSV = "progress.csv"
-STATE_ITEMS = ("params", "opt_state", "normalizer", "env_state", "loop")
-JSON_ITEMS = ("config", "metadata")
 LOG_COLUMNS = ("iteration", "env_steps", "wall_time_s", "steps_per_s")
 """The first CSV columns; the metrics of `update_fn` follow, sorted by name."""
 
@@ -102,32 +109,57 @@ class Checkpointer:
     def all_steps(self) -> list[int]:
         return sorted(self._manager.all_steps())
 
-    def save(self, state: ppo.TrainState, config: Mapping[str, Any], metadata: Mapping[str, Any]) -> int:
-        """Write `state` at step `state.iteration`, atomically; returns the step."""
+    def save(
+        self,
+        state: ppo.TrainState,
+        config: Mapping[str, Any],
+        metadata: Mapping[str, Any],
+        *,
+        env_state: bool = False,
+    ) -> int:
+        """Write `state` at step `state.iteration`, atomically; returns the step. With `env_state`, a
+        full checkpoint (exact resume); else a compact one without the env state."""
         step = int(state.iteration)
-        items = {name: ocp.args.StandardSave(tree) for name, tree in _state_items(state).items()}
+        trees = _state_items(state, env_state=env_state)
+        trees = jax.device_get(trees)
+        items = {name: ocp.args.StandardSave(tree) for name, tree in trees.items()}
         items["config"] = ocp.args.JsonSave(dict(config))
-        items["metadata"] = ocp.args.JsonSave({**metadata, "iteration": step, "saved_at": _now()})
+        items["metadata"] = ocp.args.JsonSave(
+            {
+                **metadata,
+                "iteration": step,
+                "saved_at": _now(),
+                "env_state": env_state,
+                "checksums": {name: checksum(tree) for name, tree in trees.items()},
+            }
+        )
         self._manager.save(step, args=ocp.args.Composite(**items), force=True)
         self._manager.wait_until_finished()
         return step
 
     def restore(self, template: ppo.TrainState, step: int | None = None) -> ppo.TrainState:
-        """The state at `step` (default: the latest), restored into `template`'s structure and dtypes."""
+        """The state at `step` (default: the latest), restored into `template`'s structure and dtypes.
+
+        From a compact checkpoint the returned state's `env_state` is None: the caller resets the envs.
+        """
         step = self.latest_step() if step is None else step
         if step is None:
             raise CheckpointError(f"no checkpoint in {self.directory}")
-        abstract = {name: _abstract(tree) for name, tree in _state_items(template).items()}
+        where = str(self.directory / str(step))
+        metadata = read_json_item(self.directory, step, "metadata")
+        full = bool(metadata.get("env_state", True))  # checkpoints before compact ones were all full
+        abstract = {name: _abstract(tree) for name, tree in _state_items(template, env_state=full).items()}
         try:
             restored = self._manager.restore(
                 step, args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in abstract.items()})
             )
-            env_state = _unpack(restored["env_state"], template.env_state)
         except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
             raise CheckpointError(
-                f"could not restore {str(self.directory / str(step))!r} into this run's state (written by "
-                f"another version of mjx_gait, MuJoCo or brax?): {type(exc).__name__}: {exc}"
+                f"could not restore {where!r} into this run's state (damaged, or written by another "
+                f"version of mjx_gait, MuJoCo or brax?): {type(exc).__name__}: {exc}"
             ) from exc
+        verify_checksums(restored, metadata, where)
+        env_state = _unpack(restored["env_state"], template.env_state) if full else None
         loop = restored["loop"]
         return ppo.TrainState(
             params=restored["params"],
@@ -146,14 +178,66 @@ class Checkpointer:
         self._manager.close()
 
 
-def _state_items(state: ppo.TrainState) -> dict[str, Any]:
-    return {
+def _state_items(state: ppo.TrainState, env_state: bool) -> dict[str, Any]:
+    items = {
         "params": state.params,
         "opt_state": state.opt_state,
         "normalizer": state.normalizer,
-        "env_state": _pack(state.env_state),
         "loop": {"rng": state.rng, "iteration": state.iteration, "env_steps": state.env_steps},
     }
+    if env_state:
+        items["env_state"] = _pack(state.env_state)
+    return items
+
+
+def checksum(tree) -> str:
+    """sha256 over every leaf's path, dtype, shape and bytes, in sorted path order.
+
+    Computed from what was saved and from what was restored, so it is independent of how orbax lays
+    out files and compresses them; a dict and the dataclass it was saved from hash the same (leaves are
+    keyed by their last names along the path).
+    """
+    digest = hashlib.sha256()
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    for path, leaf in sorted(((_path_name(p), x) for p, x in leaves), key=lambda item: item[0]):
+        array = np.ascontiguousarray(np.asarray(leaf))
+        digest.update(f"{path}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _path_name(path) -> str:
+    parts = []
+    for key in path:
+        for attr in ("key", "name", "idx"):
+            if hasattr(key, attr):
+                parts.append(str(getattr(key, attr)))
+                break
+        else:
+            parts.append(str(key))
+    return "/".join(parts)
+
+
+def verify_checksums(restored: Mapping[str, Any], metadata: Mapping[str, Any], where: str) -> None:
+    """Raise CheckpointError unless every restored item hashes to the checksum saved with it.
+
+    Checkpoints written before checksums existed carry none and pass unchecked."""
+    stored = metadata.get("checksums")
+    if stored is None:
+        return
+    if not isinstance(stored, Mapping):
+        raise CheckpointError(f"checkpoint {where!r} is damaged: its metadata holds no valid checksums")
+    for name, tree in restored.items():
+        if name in ("config", "metadata"):
+            continue
+        if name not in stored:
+            raise CheckpointError(f"checkpoint {where!r} is damaged: no checksum for item {name!r}")
+        if checksum(tree) != stored[name]:
+            raise CheckpointError(
+                f"checkpoint {where!r} is damaged: item {name!r} does not match the checksum written with "
+                f"it (changed on disk since it was saved); restore an intact copy or train from an earlier "
+                f"checkpoint"
+            )
 
 
 def _pack(tree) -> dict[str, Any]:
@@ -206,9 +290,19 @@ def strong_types(tree):
 def read_json_item(checkpoints_dir: Path, step: int, item: str) -> dict:
     manager = _manager(checkpoints_dir, read_only=True)
     try:
-        return dict(manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))[item])
+        value = manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))[item]
+    except Exception as exc:  # a garbled or missing JSON file: orbax raises JSONDecodeError, OSError, ...
+        raise CheckpointError(
+            f"checkpoint {str(checkpoints_dir / str(step))!r} is damaged: its {item!r} cannot be read "
+            f"({type(exc).__name__}: {exc})"
+        ) from exc
     finally:
         manager.close()
+    if not isinstance(value, Mapping):
+        raise CheckpointError(
+            f"checkpoint {str(checkpoints_dir / str(step))!r} is damaged: its {item!r} is not a JSON object"
+        )
+    return dict(value)
 
 
 def _now() -> str:
@@ -274,9 +368,19 @@ def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
             ),
         )
     except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
-        raise CheckpointError(f"could not read checkpoint {str(directory / str(step))!r}: {exc}") from exc
+        raise CheckpointError(
+            f"could not read checkpoint {str(directory / str(step))!r} (damaged, or written by another "
+            f"version?): {type(exc).__name__}: {exc}"
+        ) from exc
     finally:
         manager.close()
+    for item in ("config", "metadata"):
+        if not isinstance(restored[item], Mapping):
+            raise CheckpointError(f"checkpoint {str(directory / str(step))!r} is damaged: its {item!r} is "
+                                  f"not a JSON object")
+    verify_checksums(
+        {k: restored[k] for k in ("params", "normalizer")}, restored["metadata"], str(directory / str(step))
+    )
     try:
         run_config = config_lib.run_config_from_dict(restored["config"])
     except (TypeError, ValueError) as exc:

@@ -25,7 +25,7 @@ EXO_ALPHA = 0.5
 
 # Fields that may differ between a checkpoint and the run resuming it: they do not change what is
 # computed after the restore (`init_checkpoint` was only read at the start; the others are bookkeeping).
-RESUMABLE_FIELDS = ("init_checkpoint", "checkpoint_every", "keep_checkpoints")
+RESUMABLE_FIELDS = ("init_checkpoint", "checkpoint_every", "keep_checkpoints", "checkpoint_env_state")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,10 @@ class RunConfig:
     """Iterations between checkpoints (one is always written at the end)."""
     keep_checkpoints: int = 3
     """How many of the latest checkpoints are kept."""
+    checkpoint_env_state: bool = False
+    """Full checkpoints, with the batched env state, for an exact resume on the same machine (a 4096-env
+    GPU run's env state is about 240 MB). Default: compact ones (networks, optimizer, normalizer,
+    counters, RNG, config), from which a resume restarts the envs from fresh resets."""
 
     def __post_init__(self):
         _require(self.stage in STAGES, f"stage={self.stage!r}; allowed: {list(STAGES)}")
@@ -54,6 +58,8 @@ class RunConfig:
             value = getattr(self, name)
             ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
             _require(ok, f"{name}={value!r}; must be an int >= {low}")
+        _require(isinstance(self.checkpoint_env_state, bool),
+                 f"checkpoint_env_state={self.checkpoint_env_state!r}; must be true or false")
         _require(
             self.env.episode_length == self.ppo.episode_length,
             f"env.episode_length={self.env.episode_length} and ppo.episode_length={self.ppo.episode_length} "

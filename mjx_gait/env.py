@@ -16,6 +16,7 @@ Observation `obs["state"]`, 65-D, shared by the human and the exo actor (paper: 
   [33:59]  muscle activations, `model.MUSCLES` order
   [59:63]  vertical contact force / body weight: foot_l, toes_l, foot_r, toes_r
   [63:65]  cos, sin of 2 pi phase
+  [65:67]  only with `observe_heading`: cos, sin of the pelvis yaw (heading vs the walking direction +x)
 `obs["critic"]`: "state" repeats it; "privileged" (default) appends the reference joint angles at
 the current phase (10), the strength scales of the 26 muscles and the exo command (1): 102-D.
 """
@@ -45,6 +46,7 @@ log = logging.getLogger(__name__)
 OBS_SIZE = 65
 IMPLS = ("jax", "warp")
 CRITIC_OBS = ("state", "privileged")
+TERMINATIONS = ("rms", "any")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +64,14 @@ class EnvConfig:
     min_pelvis_height: float = 0.65
     """Termination below this pelvis height (m); standing height is about 0.93 m."""
     max_joint_error: float = 0.7
-    """Termination when the RMS error of the tracked joint angles exceeds this (rad)."""
+    """Termination when the error of the tracked leg joint angles exceeds this (rad): their RMS, or
+    with `termination="any"` any one of them."""
+    termination: str = "rms"
+    """How `max_joint_error` reads the 10 leg-joint errors: "rms" (their RMS) or "any" (the largest
+    one, as MyoAssist's walking env ends an episode when any tracked joint is off by more than 0.6)."""
+    observe_heading: bool = False
+    """Append cos and sin of the pelvis yaw to the 65-D observation (67-D): the paper's observation has
+    no heading, so a policy cannot see that it turned."""
     critic_obs: str = "privileged"
     impl: str = "jax"
     reference: str | None = None
@@ -92,6 +101,10 @@ class EnvConfig:
             raise ValueError(f"target_speed must be in (0, 3] m/s, got {self.target_speed!r}")
         if not (isinstance(self.episode_length, int) and self.episode_length >= 1):
             raise ValueError(f"episode_length must be an integer >= 1, got {self.episode_length!r}")
+        if self.termination not in TERMINATIONS:
+            raise ValueError(f"termination must be one of {TERMINATIONS}, got {self.termination!r}")
+        if not isinstance(self.observe_heading, bool):
+            raise ValueError(f"observe_heading must be true or false, got {self.observe_heading!r}")
         if self.critic_obs not in CRITIC_OBS:
             raise ValueError(f"critic_obs must be one of {CRITIC_OBS}, got {self.critic_obs!r}")
         if self.impl not in IMPLS:
@@ -209,11 +222,15 @@ class GaitEnv(Env):
     # brax Env API.
     @property
     def observation_size(self):
-        return {"state": (OBS_SIZE,), "critic": (self._critic_size,)}
+        return {"state": (self._state_size,), "critic": (self._critic_size,)}
+
+    @property
+    def _state_size(self) -> int:
+        return OBS_SIZE + (2 if self.config.observe_heading else 0)
 
     @property
     def _critic_size(self) -> int:
-        return OBS_SIZE + (len(self.reference.joint_names) + len(model_lib.MUSCLES) + 1
+        return self._state_size + (len(self.reference.joint_names) + len(model_lib.MUSCLES) + 1
                            if self.config.critic_obs == "privileged" else 0)
 
     @property
@@ -355,6 +372,7 @@ class GaitEnv(Env):
         v_heading = jnp.stack([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
         phase = self.phase(data)
         contact = self._contact_forces(data) / self.body_weight
+        heading = [jnp.stack([c, s])] if self.config.observe_heading else []
         state = jnp.concatenate(
             [
                 data.qpos[self._leg_qadr],
@@ -366,6 +384,7 @@ class GaitEnv(Env):
                 data.act,  # the 26 muscles are the only actuators with activation dynamics
                 contact,
                 jnp.stack([jnp.cos(2 * jnp.pi * phase), jnp.sin(2 * jnp.pi * phase)]),
+                *heading,
             ]
         )
         state = jnp.nan_to_num(state.astype(jnp.float32), posinf=0.0, neginf=0.0)
@@ -379,7 +398,8 @@ class GaitEnv(Env):
         return {"state": state, "critic": critic}
 
     def reward_terms(self, data, prev_act) -> tuple[dict[str, jax.Array], jax.Array]:
-        """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the RMS joint error."""
+        """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the leg-joint error
+        that termination reads (`EnvConfig.termination`: RMS or largest)."""
         phase = self.phase(data)
         euler = self._pelvis_euler(data)
         q = jnp.concatenate([data.qpos[self._ref_qadr], euler[:2]])
@@ -394,7 +414,11 @@ class GaitEnv(Env):
             self.config.reward, q=q, q_ref=q_ref, qd=qd, qd_ref=qd_ref, rho=self._rho, p=p, p_ref=p_ref,
             act=data.act, prev_act=prev_act, dt=self.config.ctrl_dt,
         )
-        joint_err = jnp.sqrt(jnp.mean(jnp.square(q[:10] - q_ref[:10])))
+        errors = q[:10] - q_ref[:10]
+        if self.config.termination == "any":
+            joint_err = jnp.max(jnp.abs(errors))
+        else:
+            joint_err = jnp.sqrt(jnp.mean(jnp.square(errors)))
         return terms, joint_err
 
     def _finish(self, state: State, data, action, nan) -> State:

@@ -201,6 +201,23 @@ PRESETS: dict[str, PPOConfig] = {
     # low-variance gradients, which tolerate a larger step (3e-4, Brax/RSL-RL's usual) and need fewer
     # epochs (5) before the ratio leaves the clip range; 4 minibatches x 5 epochs = 20 steps/iteration.
     "gpu": PPOConfig(num_envs=4096, unroll_length=32, minibatch_size=32768, num_epochs=5, learning_rate=3e-4),
+    # The walking-baseline recipe (issue 9 runs, impl="warp", 4096 envs, H200/H100): per iteration
+    # 16 minibatches x 4 epochs = 64 Adam steps on 65536 samples (the gpu preset: 20 on 131072); at equal
+    # env steps, 4096 envs x 32 with these settings reached episode length 49.6 after 16M steps against
+    # 34 for `gpu` after 13.5M, and unroll 16 beat 32 (35.9 vs ~30 after 6.2M): more, smaller iterations
+    # buy progress. Initial action std 0.37 (excitations 0.5 +- 0.18 instead of +- 0.5); rewards x10 put
+    # returns (~0.03 per step unscaled) on the critic's scale; clip 1.0 on the global gradient norm.
+    "walk": PPOConfig(
+        num_timesteps=100_000_000,
+        num_envs=4096,
+        unroll_length=16,
+        minibatch_size=4096,
+        num_epochs=4,
+        learning_rate=3e-4,
+        log_std_init=-1.0,
+        reward_scaling=10.0,
+        max_grad_norm=1.0,
+    ),
     # Seconds on a CPU: for tests and CI.
     "tiny": PPOConfig(
         num_timesteps=20_000,

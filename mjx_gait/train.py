@@ -16,12 +16,15 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import jax
+import numpy as np
 from brax.envs.base import Env
 from tqdm import tqdm
 
@@ -58,6 +61,14 @@ class RunError(ValueError):
     """A run that cannot start as asked (output directory, resume, transfer); the message says why."""
 
 
+class TrainingDiverged(RuntimeError):
+    """The loss or the parameters went non-finite; the last good checkpoint is kept."""
+
+
+EXIT_TIME_BUDGET = 3
+"""Exit status of a run stopped by --max-minutes before its end (a checkpoint was written)."""
+
+
 def build_env(env_config: EnvConfig) -> Env:
     """The env a run trains on. Tests replace this function with a cheap env of the same contract."""
     return GaitEnv(env_config)
@@ -83,10 +94,20 @@ class StageResult:
     """Compiling `update_fn` (once per stage)."""
     train_s: float
     """The iterations run now, without compilation."""
+    stopped: str | None = None
+    """Why the run ended before its last iteration: "SIGINT", "SIGTERM" or "time budget"; None if it
+    reached the end (or had already)."""
+    checkpoint_path: Path | None = None
+    """The last checkpoint written."""
 
     @property
     def env_steps_per_s(self) -> float:
         return self.env_steps_run / self.train_s if self.train_s > 0 else math.nan
+
+
+def check_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> None:
+    """Raise RunError unless `run` may write into `run_dir` (see `prepare_run_dir`); writes nothing."""
+    _check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
 
 
 def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
@@ -94,8 +115,24 @@ def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: b
 
     A directory that holds another run is refused unless `resume` (same config, see
     `config.resume_differences`) or `overwrite` (deleted first). A non-empty directory that holds no
-    run is always refused, so a typo can never delete unrelated files.
+    run is always refused, so a typo can never delete unrelated files. A resumed run's
+    `run_config.json` is left as it is (the checkpoints carry their own config).
     """
+    occupied = _check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
+    if occupied and overwrite:
+        shutil.rmtree(run_dir)
+        occupied = False
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not occupied or not (run_dir / checkpoint.RUN_CONFIG).is_file():
+            checkpoint.write_run_config(run_dir, run)
+    except OSError as exc:
+        raise RunError(f"cannot write to output directory {str(run_dir)!r}: {exc.strerror or exc}") from exc
+    return occupied
+
+
+def _check_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
+    """True if `run_dir` holds a run already."""
     if resume and overwrite:
         raise RunError("--resume and --overwrite exclude each other: continue the run, or replace it")
     if run_dir.exists() and not run_dir.is_dir():
@@ -106,10 +143,7 @@ def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: b
             f"output directory {str(run_dir)!r} is not empty and holds no mjx_gait run; refusing to write "
             f"there: choose a new or empty directory"
         )
-    if occupied and overwrite:
-        shutil.rmtree(run_dir)
-        occupied = False
-    if occupied:
+    if occupied and not overwrite:
         stored = checkpoint.read_run_config(run_dir)
         if not resume:
             raise RunError(
@@ -123,11 +157,6 @@ def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: b
                     f"cannot resume {str(run_dir)!r}: it holds a run with another config; differing fields: "
                     + "; ".join(differences)
                 )
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        checkpoint.write_run_config(run_dir, run)
-    except OSError as exc:
-        raise RunError(f"cannot write to output directory {str(run_dir)!r}: {exc.strerror or exc}") from exc
     return occupied
 
 
@@ -137,6 +166,41 @@ def _describe(run_dir: Path, stored: Mapping | None) -> str:
     if metadata is None:
         return f"stage {stage}, no checkpoint yet"
     return f"stage {stage}, iteration {metadata.get('iteration')}/{metadata.get('num_iterations')}"
+
+
+class _StopRequests:
+    """SIGINT/SIGTERM handlers that only record the signal: the loop finishes its iteration, writes a
+    checkpoint and returns. (A KeyboardInterrupt raised inside MJX-Warp's FFI callback crashes the
+    process in `free()` and loses everything since the last checkpoint.) A second signal of the same
+    kind falls back to the previous handler, so a stuck run can still be killed."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __init__(self):
+        self.received: str | None = None
+        self._previous: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for name in self.SIGNALS:
+                signum = getattr(signal, name)
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.received is not None:  # second signal: restore and re-deliver
+            previous = self._previous.get(signum, signal.SIG_DFL)
+            signal.signal(signum, previous)
+            signal.raise_signal(signum)
+            return
+        self.received = signal.Signals(signum).name
+        print(f"\n{self.received}: stopping after this iteration and writing a checkpoint (send it again "
+              f"to stop now, without one)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc):
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        return False
 
 
 def train_stage(
@@ -149,18 +213,25 @@ def train_stage(
     progress: bool = True,
     on_iteration: Callable[[int, dict], None] | None = None,
     log: Callable[[str], None] = _say,
+    max_minutes: float | None = None,
 ) -> StageResult:
     """Train `run` into `run_dir`: checkpoints every `run.checkpoint_every` iterations and at the end,
-    one CSV row per iteration, a tqdm bar. With `resume`, continue from the latest checkpoint there
-    (exactly: the env state and RNG are restored), or start if there is none yet.
+    one CSV row per iteration, a tqdm bar. With `resume`, continue from the latest checkpoint there (a
+    full checkpoint continues exactly; a compact one restarts the envs from fresh resets), or start if
+    there is none yet.
 
+    SIGINT and SIGTERM, and `max_minutes` of wall time (the next iteration would not end inside it),
+    end the run after the current iteration with a checkpoint; `StageResult.stopped` says why.
     `env` defaults to `build_env(run.env)`. `on_iteration(iteration, metrics)` is called after each
     iteration has been logged and checkpointed (tests use it to simulate a kill).
     """
     run_dir = Path(run_dir).expanduser().absolute()
     started = time.perf_counter()
-    resuming = prepare_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
+    if max_minutes is not None and not max_minutes > 0:
+        raise RunError(f"max_minutes={max_minutes!r}; must be > 0")
     total = run.num_iterations
+    check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
+    resuming = resume and checkpoint.is_run_dir(run_dir)
     metadata = checkpoint.latest_metadata(run_dir) if resuming else None
     if metadata is not None and metadata.get("iteration", 0) >= total:
         log(f"{run_dir}: already finished ({metadata['iteration']}/{total} iterations)")
@@ -175,16 +246,30 @@ def train_stage(
             train_s=0.0,
         )
 
-    env = build_env(run.env) if env is None else env
+    t0 = time.perf_counter()
+    if env is None:
+        log(f"building the model and env (alpha {run.env.alpha_value}, exo {run.env.exo}, "
+            f"impl {run.env.impl})")
+        env = build_env(run.env)
     init_fn, update_fn = ppo.make_ppo(env, run.ppo)
+    if metadata is None:
+        # Inputs (transfer source included) are checked before anything is written.
+        state = _initial_state(run, env, init_fn, log)
+    prepare_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
     checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints)
+    last_saved: Path | None = None
     try:
-        t0 = time.perf_counter()
         if metadata is not None:
-            state = checkpointer.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(run.seed)))
-            log(f"{run_dir}: resuming at iteration {int(state.iteration)}/{total}")
-        else:
-            state = _initial_state(run, env, init_fn, log)
+            key = jax.random.PRNGKey(run.seed)
+            state = checkpointer.restore(jax.eval_shape(init_fn, key))
+            if state.env_state is None:
+                # A compact checkpoint: fresh resets, drawn from a key that differs per resume point.
+                fresh = init_fn(jax.random.fold_in(key, int(state.iteration)))
+                state = state.replace(env_state=fresh.env_state)
+                how = "compact checkpoint: every env restarts from a fresh reset (not bit-identical)"
+            else:
+                how = "full checkpoint: exact continuation"
+            log(f"{run_dir}: resuming at iteration {int(state.iteration)}/{total} ({how})")
         wall_before = 0.0 if metadata is None else float(metadata.get("wall_time_s", 0.0))
         # Strongly typed and committed to the device, as a restored state is: a fresh and a resumed run
         # then lower to the same program (and a resume finds it in the compilation cache).
@@ -192,6 +277,9 @@ def train_stage(
         init_s = time.perf_counter() - t0
 
         t0 = time.perf_counter()
+        cache = jax.config.jax_compilation_cache_dir
+        log(f"compiling the training iteration ({run.ppo.num_envs} envs x {run.ppo.unroll_length} steps)"
+            + (f"; compilation cache {cache}" if cache else "; no compilation cache"))
         update = update_fn.lower(state).compile()
         compile_s = time.perf_counter() - t0
         log(f"{run_dir}: init {init_s:.1f} s, compiled update_fn in {compile_s:.1f} s")
@@ -212,47 +300,72 @@ def train_stage(
         )
         metrics: dict = {}
         train_s = 0.0
-        try:
-            while iteration < total:
-                t0 = time.perf_counter()
-                state, metrics = update(state)
-                metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                elapsed = time.perf_counter() - t0
-                train_s += elapsed
-                iteration = int(state.iteration)
-                wall = wall_before + time.perf_counter() - started
-                progress_log.write(
-                    {
-                        "iteration": iteration,
-                        "env_steps": int(state.env_steps),
-                        "wall_time_s": wall,
-                        "steps_per_s": steps_per_iteration / elapsed,
-                        **metrics,
-                    }
-                )
-                bar.update(steps_per_iteration)
-                bar.set_postfix(
-                    reward=f"{metrics['rollout/reward']:.4f}",
-                    ep_return=f"{metrics['episode/return']:.3f}",
-                    ep_len=f"{metrics['episode/length']:.1f}",
-                    refresh=False,
-                )
-                if iteration % run.checkpoint_every == 0 or iteration == total:
-                    checkpointer.save(
-                        state,
-                        config_dict,
+        stopped = None
+        slowest = 0.0  # longest iteration plus checkpoint seen, for the time budget
+
+        def save(finished: bool) -> Path:
+            checkpointer.save(
+                state,
+                config_dict,
+                {
+                    "env_steps": int(state.env_steps),
+                    "num_iterations": total,
+                    "finished": finished,
+                    "wall_time_s": wall_before + time.perf_counter() - started,
+                    "versions": checkpoint.versions(),
+                },
+                env_state=run.checkpoint_env_state,
+            )
+            return checkpointer.directory / str(int(state.iteration))
+
+        with _StopRequests() as requests:
+            try:
+                while iteration < total:
+                    if requests.received is not None:  # e.g. during compilation
+                        stopped = requests.received
+                        break
+                    t0 = time.perf_counter()
+                    new_state, metrics = update(state)
+                    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                    _check_finite(new_state, metrics, iteration + 1, last_saved)
+                    state = new_state
+                    elapsed = time.perf_counter() - t0
+                    train_s += elapsed
+                    iteration = int(state.iteration)
+                    wall = wall_before + time.perf_counter() - started
+                    progress_log.write(
                         {
+                            "iteration": iteration,
                             "env_steps": int(state.env_steps),
-                            "num_iterations": total,
-                            "finished": iteration == total,
                             "wall_time_s": wall,
-                            "versions": checkpoint.versions(),
-                        },
+                            "steps_per_s": steps_per_iteration / elapsed,
+                            **metrics,
+                        }
                     )
-                if on_iteration is not None:
-                    on_iteration(iteration, metrics)
-        finally:
-            bar.close()
+                    bar.set_postfix(
+                        reward=f"{metrics['rollout/reward']:.4f}",
+                        ep_return=f"{metrics['episode/return']:.3f}",
+                        ep_len=f"{metrics['episode/length']:.1f}",
+                        refresh=False,
+                    )
+                    bar.update(steps_per_iteration)
+                    if requests.received is not None:
+                        stopped = requests.received
+                    elif max_minutes is not None:
+                        left = max_minutes * 60.0 - (time.perf_counter() - started)
+                        if left < 1.5 * max(slowest, elapsed):
+                            stopped = "time budget"
+                    if iteration % run.checkpoint_every == 0 or iteration == total or stopped:
+                        t_save = time.perf_counter()
+                        last_saved = save(finished=iteration == total)
+                        elapsed += time.perf_counter() - t_save
+                    slowest = max(slowest, elapsed)
+                    if on_iteration is not None:
+                        on_iteration(iteration, metrics)
+                    if stopped:
+                        break
+            finally:
+                bar.close()
     finally:
         checkpointer.close()
     result = StageResult(
@@ -264,6 +377,8 @@ def train_stage(
         init_s=init_s,
         compile_s=compile_s,
         train_s=train_s,
+        stopped=stopped,
+        checkpoint_path=last_saved,
     )
     log(
         f"{run_dir}: {result.iterations_run} iterations ({result.env_steps_run} env steps) "
@@ -271,7 +386,27 @@ def train_stage(
         f"{metrics.get('rollout/reward', math.nan):.4f}, "
         f"episode length {metrics.get('episode/length', math.nan):.1f}"
     )
+    if stopped:
+        where = last_saved or checkpointer.directory
+        log(f"stopped ({stopped}) at iteration {iteration}/{total}; checkpoint {where}; continue with the "
+            f"same command plus --resume")
     return result
+
+
+def _check_finite(state: ppo.TrainState, metrics: Mapping[str, float], iteration: int,
+                  last_saved: Path | None) -> None:
+    """Refuse to continue (or checkpoint) from an iteration whose losses or parameters are not finite."""
+    bad = sorted(k for k, v in metrics.items()
+                 if (k.startswith("loss") or k == "grad_norm") and not math.isfinite(v))
+    params = jax.tree.leaves(jax.device_get(state.params))
+    params_ok = all(bool(np.isfinite(np.asarray(x)).all()) for x in params)
+    if bad or not params_ok:
+        what = ", ".join(bad) if bad else "the parameters"
+        kept = f"the last good checkpoint is {last_saved}" if last_saved else "no checkpoint was written"
+        raise TrainingDiverged(
+            f"training diverged at iteration {iteration}: {what} not finite; stopped without saving it "
+            f"({kept}); lower --ppo learning_rate or check the reference and env settings"
+        )
 
 
 def _initial_state(run: RunConfig, env: Env, init_fn: Callable, log: Callable[[str], None]) -> ppo.TrainState:
@@ -356,9 +491,11 @@ def run_study(
     progress: bool = True,
     env_factory: Callable[[EnvConfig], Env] | None = None,
     log: Callable[[str], None] = _say,
+    max_minutes: float | None = None,
 ) -> list[StageResult]:
     """Run every stage of `plan` into its subfolder, in order. Finished stages are skipped and an
-    interrupted one resumes, so re-running the same command continues the study."""
+    interrupted one resumes, so re-running the same command continues the study. A stage stopped by a
+    signal or the time budget (`max_minutes` for the whole study) ends the study there."""
     output_dir = Path(output_dir).expanduser().absolute()
     names = {name for name, _ in plan} | {STUDY_FILE}
     if output_dir.exists() and not output_dir.is_dir():
@@ -386,10 +523,20 @@ def run_study(
     study = {name: config_lib.to_dict(run) for name, run in plan}
     (output_dir / STUDY_FILE).write_text(json.dumps({"stages": study}, indent=2) + "\n")
     results = []
+    started = time.perf_counter()
     for name, run in plan:
         log(f"study stage {name}: {run.stage}, alpha {run.env.alpha_value}, exo {run.env.exo}")
         env = None if env_factory is None else env_factory(run.env)
-        results.append(train_stage(run, output_dir / name, resume=True, env=env, progress=progress, log=log))
+        left = None if max_minutes is None else max_minutes - (time.perf_counter() - started) / 60.0
+        if left is not None and left <= 0:
+            results.append(dataclasses.replace(results[-1], stopped="time budget"))
+            break
+        results.append(
+            train_stage(run, output_dir / name, resume=True, env=env, progress=progress, log=log,
+                        max_minutes=left)
+        )
+        if results[-1].stopped:
+            break
     return results
 
 
@@ -401,6 +548,16 @@ def _positive_int(text: str) -> int:
     if not value.is_integer() or value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
     return int(value)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
 
 
 def _non_negative_int(text: str) -> int:
@@ -576,6 +733,22 @@ def build_parser() -> argparse.ArgumentParser:
     output.add_argument(
         "--overwrite", action="store_true", help="delete the run already in --output-dir and start again"
     )
+    output.add_argument(
+        "--full-checkpoints",
+        action="store_true",
+        help="write the batched env state into every checkpoint, so that --resume continues exactly "
+        "(bit-identical on the same machine); a 4096-env run's checkpoint is then ~240 MB instead of <1 MB. "
+        "Default: compact checkpoints, from which a resume restarts the envs from fresh resets",
+    )
+    output.add_argument(
+        "--max-minutes",
+        type=_positive_float,
+        default=None,
+        metavar="M",
+        help="stop before M minutes of wall time (the next iteration would not fit), with a checkpoint; "
+        f"exit status {EXIT_TIME_BUDGET}. SIGINT/SIGTERM likewise stop after the current iteration with a "
+        "checkpoint (exit status 130/143)",
+    )
     output.add_argument("--no-progress", action="store_true", help="no progress bar (the CSV log is kept)")
     return parser
 
@@ -633,6 +806,7 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
             init_checkpoint=init_checkpoint,
             checkpoint_every=args.checkpoint_every,
             keep_checkpoints=args.keep_checkpoints,
+            checkpoint_env_state=args.full_checkpoints,
         )
     except ValueError as exc:
         raise RunError(str(exc)) from exc
@@ -650,16 +824,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        _run(args)
+        results = _run(args)
     except (RunError, checkpoint.CheckpointError) as exc:
         parser.error(str(exc))
+    except TrainingDiverged as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted; continue with the same command plus --resume", file=sys.stderr)
         return 130
+    stopped = results[-1].stopped if results else None
+    if stopped == "time budget":
+        return EXIT_TIME_BUDGET
+    if stopped is not None:
+        return 128 + getattr(signal, stopped)
     return 0
 
 
-def _run(args) -> None:
+def _run(args) -> list[StageResult]:
     progress = not args.no_progress
     if args.study:
         given = [
@@ -687,8 +869,8 @@ def _run(args) -> None:
 
         plan = study_plan(output_dir.expanduser().absolute(), make_run)
         _enable_compilation_cache()
-        run_study(output_dir, plan, overwrite=args.overwrite, progress=progress)
-        return
+        return run_study(output_dir, plan, overwrite=args.overwrite, progress=progress,
+                         max_minutes=args.max_minutes)
     if args.transfer_steps is not None:
         raise RunError("--transfer-steps only applies to --study; give the stage's length with --steps")
     default_alpha, default_exo = STAGE_DEFAULTS[args.stage]
@@ -707,7 +889,10 @@ def _run(args) -> None:
         run = dataclasses.replace(run, init_checkpoint=str(directory / str(step)))
     output_dir = Path(args.output_dir or Path("runs") / _stage_name(args.stage, run.env.alpha_value))
     _enable_compilation_cache()
-    train_stage(run, output_dir, resume=args.resume, overwrite=args.overwrite, progress=progress)
+    return [
+        train_stage(run, output_dir, resume=args.resume, overwrite=args.overwrite, progress=progress,
+                    max_minutes=args.max_minutes)
+    ]
 
 
 if __name__ == "__main__":

@@ -15,7 +15,11 @@ from mjx_gait.env import EnvConfig
 
 # 4 iterations of 8 envs x 16 steps; episodes of 50 steps, so some end inside every rollout.
 TOY_PPO = dataclasses.replace(ppo.PRESETS["tiny"], num_timesteps=4 * 128)
-TOY_RUN = config_lib.RunConfig(env=EnvConfig(episode_length=50), ppo=TOY_PPO, checkpoint_every=2)
+# Full checkpoints (with the env state): the exact-resume tests below need them.
+TOY_RUN = config_lib.RunConfig(
+    env=EnvConfig(episode_length=50), ppo=TOY_PPO, checkpoint_every=2, checkpoint_env_state=True
+)
+COMPACT_RUN = dataclasses.replace(TOY_RUN, checkpoint_env_state=False)
 
 
 def _leaves_equal(a, b) -> bool:
@@ -60,7 +64,7 @@ def test_round_trip_restores_identical_pytree(tmp_path):
     state, _ = update_fn(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))))
     config = config_lib.to_dict(TOY_RUN)
     saver = checkpoint.Checkpointer(tmp_path, keep=2)
-    saver.save(state, config, {"note": "round trip"})
+    saver.save(state, config, {"note": "round trip"}, env_state=True)
     restored = saver.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(1)))
     assert jax.tree.structure(restored) == jax.tree.structure(state)
     assert _leaves_equal(restored, state)
@@ -262,3 +266,124 @@ def test_resolve_checkpoint(runs, tmp_path):
     (partial / "6.orbax-checkpoint-tmp-1234").mkdir()
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint in"):
         checkpoint.resolve_checkpoint(tmp_path / "run")
+
+
+def _one_update_state(exo: bool = True):
+    env = ToyReachEnv(exo=exo)
+    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO)
+    state, _ = update_fn(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))))
+    return init_fn, state
+
+
+def _files(step_dir):
+    return {p.relative_to(step_dir): p.stat().st_size for p in step_dir.rglob("*") if p.is_file()}
+
+
+def test_compact_checkpoint_round_trip_leaves_out_the_env_state(tmp_path):
+    init_fn, state = _one_update_state()
+    full = checkpoint.Checkpointer(tmp_path / "full")
+    full.save(state, config_lib.to_dict(TOY_RUN), {}, env_state=True)
+    compact = checkpoint.Checkpointer(tmp_path / "compact")
+    compact.save(state, config_lib.to_dict(COMPACT_RUN), {}, env_state=False)
+    restored = compact.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(1)))
+    assert restored.env_state is None
+    for name in ("params", "opt_state", "normalizer", "rng", "iteration", "env_steps"):
+        assert _leaves_equal(getattr(restored, name), getattr(state, name)), name
+    assert compact.read_json("metadata")["env_state"] is False
+    assert sorted(compact.read_json("metadata")["checksums"]) == ["loop", "normalizer", "opt_state", "params"]
+    compact_files = _files(tmp_path / "compact" / "checkpoints" / "1")
+    full_files = _files(tmp_path / "full" / "checkpoints" / "1")
+    assert not any(str(p).startswith("env_state") for p in compact_files)
+    assert any(str(p).startswith("env_state") for p in full_files)
+    # The networks of a compact checkpoint are what transfer and evaluation read.
+    networks = checkpoint.restore_networks(tmp_path / "compact")
+    assert _leaves_equal(networks.params, state.params)
+    compact.close()
+    full.close()
+
+
+def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
+    quiet = dict(progress=False, log=lambda _: None)
+    straight = train.train_stage(COMPACT_RUN, tmp_path / "straight", env=ToyReachEnv(exo=False), **quiet)
+
+    def kill_after_3(iteration, metrics):
+        if iteration == 3:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train.train_stage(COMPACT_RUN, tmp_path / "killed", env=ToyReachEnv(exo=False),
+                          on_iteration=kill_after_3, **quiet)
+    messages = []
+    resumed = train.train_stage(COMPACT_RUN, tmp_path / "killed", resume=True, env=ToyReachEnv(exo=False),
+                                progress=False, log=messages.append)
+    assert any("compact checkpoint: every env restarts from a fresh reset" in m for m in messages), messages
+    assert resumed.iterations_run == 2 and int(resumed.state.iteration) == 4
+    assert int(resumed.state.env_steps) == 512
+    rows = checkpoint.read_progress(resumed.run_dir)
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert [r["env_steps"] for r in rows] == [128, 256, 384, 512]
+    straight_rows = checkpoint.read_progress(straight.run_dir)
+    # Up to the restored checkpoint (iteration 2) the curve is the uninterrupted one ...
+    assert [r["rollout/reward"] for r in rows[:2]] == [r["rollout/reward"] for r in straight_rows[:2]]
+    # ... after it the envs started from fresh resets: same networks, other episodes, so other numbers.
+    assert rows[2]["rollout/reward"] != straight_rows[2]["rollout/reward"]
+    assert not _leaves_equal(resumed.state.params, straight.state.params)
+    # The Adam state and normalizer were carried over: the normalizer saw all 4 rollouts.
+    assert int(resumed.state.normalizer.count) == 4 * 128
+
+
+def _flip_bytes(path, count=200):
+    data = bytearray(path.read_bytes())
+    for i in range(min(count, len(data))):
+        data[len(data) // 2 - count // 2 + i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_flipped_bytes_in_a_checkpoint_are_refused_naming_the_item(tmp_path):
+    init_fn, state = _one_update_state()
+    saver = checkpoint.Checkpointer(tmp_path)
+    saver.save(state, config_lib.to_dict(COMPACT_RUN), {}, env_state=False)
+    step_dir = tmp_path / "checkpoints" / "1"
+    # Every data file of the params item (orbax keeps copies in more than one folder): flipped bytes
+    # change stored weights or break a file's encoding; either way no restore may go through silently.
+    targets = [p for p in (step_dir / "params").rglob("*") if p.is_file() and p.parent.name == "d"]
+    assert targets
+    for target in targets:
+        _flip_bytes(target)
+    with pytest.raises(checkpoint.CheckpointError, match=r"checkpoints/1'.*damaged"):
+        saver.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(1)))
+    with pytest.raises(checkpoint.CheckpointError, match=r"checkpoints/1'"):
+        checkpoint.restore_networks(tmp_path)
+    saver.close()
+
+
+def test_checksum_detects_a_changed_value_and_ignores_the_container_type():
+    tree = {"a": np.arange(4, dtype=np.float32), "b": {"c": np.ones((2, 2))}}
+    changed = {"a": np.arange(4, dtype=np.float32), "b": {"c": np.ones((2, 2)) * (1 + 1e-15)}}
+    assert checkpoint.checksum(tree) == checkpoint.checksum({"b": {"c": np.ones((2, 2))},
+                                                             "a": np.arange(4, dtype=np.float32)})
+    assert checkpoint.checksum(tree) != checkpoint.checksum(changed)
+    assert checkpoint.checksum(tree) != checkpoint.checksum({**tree, "a": tree["a"].astype(np.float64)})
+    _, state = _one_update_state()
+    as_dict = {"mean": state.normalizer.mean, "std": state.normalizer.std,
+               "count": {"hi": state.normalizer.count.hi, "lo": state.normalizer.count.lo},
+               "summed_variance": state.normalizer.summed_variance, "std_eps": state.normalizer.std_eps}
+    assert checkpoint.checksum(state.normalizer) == checkpoint.checksum(as_dict)
+    with pytest.raises(checkpoint.CheckpointError, match=r"'/x'.*item 'params' does not match"):
+        checkpoint.verify_checksums({"params": tree}, {"checksums": {"params": "0" * 64}}, "/x")
+
+
+def test_garbled_checkpoint_metadata_is_a_clear_error(tmp_path, capsys):
+    init_fn, state = _one_update_state(exo=False)
+    saver = checkpoint.Checkpointer(tmp_path)
+    saver.save(state, config_lib.to_dict(COMPACT_RUN), {"env_steps": 128}, env_state=False)
+    saver.close()
+    metadata = next((tmp_path / "checkpoints" / "1" / "metadata").rglob("metadata"))
+    metadata.write_text('{"iteration": 1, "env_ste')
+    with pytest.raises(checkpoint.CheckpointError, match=r"checkpoints/1'.* is damaged: its 'metadata'"):
+        checkpoint.latest_metadata(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        train.main(["--steps", "256", "--no-progress", "--output-dir", str(tmp_path)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "is damaged: its 'metadata'" in err and "Traceback" not in err

@@ -163,3 +163,62 @@ def test_study_runs_every_stage_and_skips_finished_ones_on_rerun(toy_env, capsys
     assert train.main(argv) == 0
     out = capsys.readouterr().out
     assert out.count("already finished") == len(stages)
+
+
+_TOY_CLI = (
+    "import sys; sys.path.insert(0, {tests!r}); from toy_env import ToyReachEnv; from mjx_gait import train; "
+    "train.build_env = lambda c: ToyReachEnv(exo=c.exo); sys.exit(train.main(sys.argv[1:]))"
+)
+
+
+def _toy_cli(*argv):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = _TOY_CLI.format(tests=str(Path(__file__).parent))
+    return subprocess.Popen([sys.executable, "-c", code, *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_signal_stops_after_the_iteration_with_a_checkpoint_that_resumes(signame, tmp_path):
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    # 10M env steps: far more than the test lets it run; checkpoints only every 1000 iterations.
+    proc = _toy_cli("--steps", "1e7", "--no-progress", "--checkpoint-every", "1000", "--output-dir", str(run_dir))
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (run_dir / checkpoint.PROGRESS_CSV).is_file() and len(checkpoint.read_progress(run_dir)) >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()[0]
+    proc.send_signal(getattr(signal, signame))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + getattr(signal, signame), out
+    assert f"stopped ({signame})" in out and "plus --resume" in out and "Traceback" not in out
+    directory, step = checkpoint.resolve_checkpoint(run_dir)
+    rows = checkpoint.read_progress(run_dir)
+    assert step == rows[-1]["iteration"] >= 3  # the checkpoint is of the last logged iteration
+    # Resume to two more iterations and finish normally.
+    target = int(rows[-1]["env_steps"]) + 2 * 128
+    proc = _toy_cli("--steps", str(target), "--no-progress", "--output-dir", str(run_dir), "--resume")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert "resuming at iteration" in out
+    assert [r["iteration"] for r in checkpoint.read_progress(run_dir)] == list(range(1, step + 3))
+
+
+def test_time_budget_stops_with_a_checkpoint_and_exit_3(toy_env, capsys, tmp_path):
+    run_dir = tmp_path / "run"
+    # A budget that ends after the first iteration (the toy compiles in seconds, iterates in ms).
+    code = train.main(["--steps", "1e7", "--no-progress", "--checkpoint-every", "1000", "--max-minutes",
+                       "0.0001", "--output-dir", str(run_dir)])
+    text = capsys.readouterr().out
+    assert code == train.EXIT_TIME_BUDGET == 3
+    assert "stopped (time budget) at iteration 1/" in text
+    assert checkpoint.resolve_checkpoint(run_dir)[1] == 1
+    code, text = _exit_code(["--max-minutes", "0", "--output-dir", str(run_dir)], capsys)
+    assert code == 2 and "'0' must be a positive number" in text

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# A sweep that outlives the GPU machine's 10-minute commands: `start` launches it once under setsid (it
+# compiles once per machine); each `follow` call waits up to SECONDS while it runs, then packs every
+# variant's run config, progress.csv and latest compact checkpoint into $OUT/<variant>.tgz (a file each,
+# as the machine returns at most 8 files), plus the logs.
+#   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args...]
+#   scripts/device_sweep.sh follow SECONDS
+# ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
+set -u
+ROOT=${ROOT:-/tmp/sweep}
+OUT=${OUT:-/tmp/out}
+cmd=$1; shift
+running() { pgrep -f "benchmarks.sweep run" >/dev/null; }
+
+snapshot() {
+  mkdir -p "$OUT"
+  for run in "$ROOT"/*/; do
+    name=$(basename "$run")
+    [ -f "$run/run_config.json" ] || continue
+    for attempt in 1 2 3; do
+      step=$(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+      files=("$name/run_config.json")
+      [ -f "$run/progress.csv" ] && files+=("$name/progress.csv")
+      [ -n "$step" ] && files+=("$name/checkpoints/$step")
+      tar czf "$OUT/$name.tgz" -C "$ROOT" "${files[@]}" 2>/dev/null && break
+      sleep 3  # a save was renaming or removing a step folder
+    done
+  done
+  nvidia-smi --query-gpu=name,utilization.gpu,memory.used,memory.total --format=csv >> "$ROOT/gpu.log" 2>&1
+  tar czf "$OUT/logs.tgz" -C "$ROOT" $(cd "$ROOT" && ls *.log *.json *.txt 2>/dev/null)
+}
+
+case $cmd in
+  start)
+    variants=$1; minutes=$2; name=${3:-sweep}; shift 3 || shift $#
+    mkdir -p "$ROOT"
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$ROOT/device.txt" 2>&1
+    setsid nohup python3 -m benchmarks.sweep run --name "$name" --variants "$variants" --root "$ROOT" \
+      --max-minutes "$minutes" --concurrent "$@" > "$ROOT/sweep.log" 2>&1 < /dev/null &
+    sleep 5
+    cat "$ROOT/sweep.log"
+    ;;
+  follow)
+    seconds=$1
+    end=$((SECONDS + seconds))
+    while [ $SECONDS -lt $end ] && running; do
+      sleep 20
+      nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader >> "$ROOT/gpu.log" 2>&1
+    done
+    running && echo "sweep still running" || { echo "sweep ended:"; tail -5 "$ROOT/sweep.log"; }
+    snapshot
+    for log in "$ROOT"/*.log; do echo "== $log"; grep -v -i warning "$log" | tail -4; done
+    for run in "$ROOT"/*/; do
+      [ -f "$run/progress.csv" ] && python3 - "$run/progress.csv" <<'EOF'
+import csv, sys
+rows = list(csv.DictReader(open(sys.argv[1])))
+r = rows[-1]
+import os; print(os.path.basename(os.path.dirname(os.path.normpath(sys.argv[1]))), "iter", r["iteration"], "steps", r["env_steps"], "ep_len", r["episode/length"],
+      "reward", r["rollout/reward"], "ev", r["value/explained_variance"], "steps/s", r["steps_per_s"])
+EOF
+    done
+    ls -la "$OUT"
+    ;;
+  *) echo "usage: $0 start VARIANTS MAX_MINUTES [NAME] | follow SECONDS"; exit 2 ;;
+esac
