@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import warnings
 from pathlib import Path
 
@@ -399,3 +400,362 @@ def test_save_and_load_json(tmp_path, ref):
 def test_facing_quat(model):
     np.testing.assert_allclose(R.facing_quat(model), R.MYOLEGS26_FACING_QUAT, atol=1e-9)
     assert math.isclose(float(np.linalg.norm(R.MYOLEGS26_FACING_QUAT)), 1.0)
+
+
+def write_strides(
+    path,
+    gen,
+    durations,
+    *,
+    first_phase=0.3,
+    last_phase=0.6,
+    rate=100.0,
+    noise_deg=0.0,
+    convention="model",
+    sagittal=False,
+    treadmill=False,
+    seed=0,
+):
+    """A .mot (degrees) of `gen` walked through strides of `durations` s, from `first_phase` of the first to
+    `last_phase` of the last, with Gaussian noise on the angles. Every stride is `gen.stride_length` long;
+    treadmill: pelvis_tx only ripples about 0.6 m. Sagittal: no hip adduction/rotation, pelvis tilt only.
+    Returns the start times (phase 0 of `gen`) of the strides."""
+    gen = R._as_host(gen)
+    d = np.asarray(durations, dtype=np.float64)
+    starts = np.r_[0.0, np.cumsum(d)[:-1]]
+    t = np.arange(first_phase * d[0], starts[-1] + last_phase * d[-1], 1.0 / rate)
+    k = np.searchsorted(starts, t, side="right") - 1
+    p = (t - starts[k]) / d[k]
+    signs = R.CONVENTION_SIGNS[convention]
+    q = R.fourier_eval(gen.coeffs, p, np) * np.asarray([signs.get(j, 1.0) for j in gen.joint_names])
+    euler = R.fourier_eval(gen.pelvis_coeffs[:3], p, np)
+    walked = R.forward_displacement(gen.pelvis_coeffs[3], gen.period, p, np)  # 0 .. stride length
+    length = float(gen.stride_length)
+    rng = np.random.default_rng(seed)
+    cols = {"time": t}
+    for i, name in enumerate(gen.joint_names):
+        if not (sagittal and ("adduction" in name or "rotation" in name)):
+            cols[name] = np.degrees(q[:, i]) + noise_deg * rng.standard_normal(len(t))
+    cols["pelvis_tilt"] = -np.degrees(euler[:, 1])
+    if not sagittal:
+        cols["pelvis_list"], cols["pelvis_rotation"] = np.degrees(euler[:, 0]), np.degrees(euler[:, 2])
+    cols["pelvis_tx"] = 0.6 + walked - length * p if treadmill else k * length + walked
+    with open(path, "w") as f:
+        f.write("synthetic\nversion=1\ninDegrees=yes\nendheader\n" + "\t".join(cols) + "\n")
+        for row in np.column_stack(list(cols.values())):
+            f.write("\t".join(f"{v:.10g}" for v in row) + "\n")
+    return starts
+
+
+def ankle_max_phase(gen):
+    """Phase of the right ankle's most anterior point (hip-knee-ankle with 0.395 m and 0.4 m segments)."""
+    fine = np.arange(100000) / 100000
+    q = R.fourier_eval(np.asarray(gen.coeffs, dtype=np.float64), fine, np)
+    return float(fine[np.argmax(0.395 * np.sin(q[:, 0]) + 0.4 * np.sin(q[:, 0] + q[:, 3]))])
+
+
+# Strides of 1.10-1.16 s and one odd stride of 1.6 s (a hesitation); the file starts at 30 % of the first and
+# ends at 60 % of the last, so strides 1..7 have their heel strikes inside it: 6 candidate strides, 5 used.
+DURATIONS = np.asarray([1.10, 1.16, 1.13, 1.60, 1.12, 1.15, 1.14, 1.11])
+USED = np.asarray([1, 2, 4, 5, 6])  # indices into DURATIONS of the strides averaged
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(treadmill=True, convention="gait2392", speed=1.25),
+        dict(convention="anatomical"),
+        dict(sagittal=True, missing_joints="zero"),
+    ],
+    ids=["treadmill_3d", "overground_3d", "overground_sagittal"],
+)
+def test_multi_stride_file(tmp_path, ref, case):
+    path = tmp_path / "walk.mot"
+    case = dict(case)
+    speed, missing = case.pop("speed", None), case.pop("missing_joints", "error")
+    starts = write_strides(path, ref, DURATIONS, noise_deg=0.5, **case)
+    opts = dict(convention=case.get("convention", "model"), speed=speed, missing_joints=missing)
+    if case.get("sagittal"):
+        with pytest.raises(R.ReferenceFileError, match="missing_joints='zero'"):
+            R.fit_reference(path, **{**opts, "missing_joints": "error"})
+        with pytest.warns(
+            UserWarning, match="hip_adduction_r, hip_rotation_r, hip_adduction_l, hip_rotation_l"
+        ):
+            fit = R.fit_reference(path, **opts)
+    else:
+        fit = R.fit_reference(path, **opts)
+    st = fit.strides
+    assert fit.phase_origin == "right heel strike"
+    # Heel strikes at the ankle's most anterior point, a fixed phase of each stride; the odd stride left out.
+    delta = ankle_max_phase(ref)
+    assert 0.0 < delta < 0.03  # the built-in's phase 0 is heel strike by the same criterion on other points
+    events = (starts + delta * DURATIONS)[1:]
+    np.testing.assert_allclose(np.r_[st.starts, st.ends[-1]], events, atol=0.02)
+    np.testing.assert_array_equal(st.used, [True, True, False, True, True, True])
+    np.testing.assert_allclose(st.durations[st.used], DURATIONS[USED], atol=0.02)
+    assert float(fit.reference.period) == pytest.approx(DURATIONS[USED].mean(), abs=0.01)
+    assert fit.curves.shape == (5, 101, len(fit.channels))
+    # The ensemble mean is the source gait from its heel strike; event jitter (few ms, 0.3 % of a stride)
+    # on the knee's steepest slope (~600 deg per stride) blurs it by up to about 2 deg.
+    phases = np.arange(200) / 200
+    got = np.degrees(R.fourier_eval(np.asarray(fit.reference.coeffs), phases, np))
+    want = np.degrees(R.fourier_eval(np.asarray(ref.coeffs, dtype=np.float64), phases + delta, np))
+    sagittal = [i for i, j in enumerate(R.REFERENCE_JOINTS) if not ("adduction" in j or "rotation" in j)]
+    tracked = sagittal if case.get("sagittal") else list(range(len(R.REFERENCE_JOINTS)))
+    rms = np.sqrt(np.mean((got - want) ** 2, axis=0))
+    assert rms[tracked].max() < 1.0 and np.abs(got - want)[:, tracked].max() < 3.0, rms
+    # Stride-to-stride SD: the 0.5 deg noise where the curve is flat enough for jitter not to matter.
+    sd = dict(zip(fit.channels, np.degrees(np.sqrt(np.mean(fit.sd**2, axis=0))), strict=True))
+    if case.get("sagittal"):
+        np.testing.assert_allclose(got[:, [i for i in range(10) if i not in sagittal]], 0.0, atol=1e-9)
+        assert sd["hip_adduction_r"] == 0.0 and "pelvis_roll" not in fit.channels
+        assert fit.filled_joints == ("hip_adduction_r", "hip_rotation_r", "hip_adduction_l", "hip_rotation_l")
+    else:
+        assert 0.35 < sd["hip_adduction_r"] < 0.75 and 0.35 < sd["hip_rotation_l"] < 0.75, sd
+    # Speed: given, or the 5 stride lengths over their durations.
+    length = float(ref.stride_length)
+    expect = speed if speed else 5 * length / DURATIONS[USED].sum()
+    assert float(fit.reference.speed) == pytest.approx(expect, rel=0.01)
+    assert fit.speed_source == ("speed=" if speed else "pelvis_tx")
+    # The forward-velocity ripple: the source's, at the new stride duration (same length, shorter time).
+    v = R.fourier_eval(np.asarray(fit.reference.pelvis_coeffs[3:]), phases, np)[:, 0] - expect
+    v_src = (
+        (
+            R.fourier_eval(np.asarray(ref.pelvis_coeffs[3:], dtype=np.float64), phases + delta, np)[:, 0]
+            - float(ref.speed)
+        )
+        * float(ref.period)
+        / float(fit.reference.period)
+    )
+    assert np.sqrt(np.mean((v - v_src) ** 2)) < 0.2 * np.std(v_src)
+
+
+def test_treadmill_needs_speed(tmp_path, ref):
+    path = tmp_path / "treadmill.mot"
+    write_strides(path, ref, DURATIONS[:4], treadmill=True)
+    with pytest.raises(
+        R.ReferenceFileError, match=r"0\.000 m/s, not a walking speed \(0\.3-3\.0 m/s\).*speed="
+    ):
+        R.import_reference(path)
+    assert float(R.import_reference(path, speed=1.1).speed) == 1.1
+
+
+def test_span_of_several_strides_is_not_one_cycle(tmp_path, ref):
+    # 3 strides of the built-in, closed; the whole span as one cycle is refused, as three it is exact.
+    path = tmp_path / "three.mot"
+    R.write_mot(ref, path, num_cycles=3)
+    t = 3 * float(ref.period)
+    with pytest.raises(R.ReferenceFileError, match="holds about 3.0 strides.*num_cycles=3"):
+        R.import_reference(path, cycle=(0.0, t))
+    with pytest.raises(R.ReferenceFileError, match="num_cycles=3"):
+        R.import_reference(path, num_cycles=1)
+    back = R.import_reference(path, cycle=(0.0, t), num_cycles=3)
+    np.testing.assert_allclose(back.coeffs, ref.coeffs, atol=1e-6)
+    # Default: the one whole stride between the two heel strikes inside the file, phase 0 at heel strike.
+    fit = R.fit_reference(path)
+    assert int(fit.strides.used.sum()) == 1 and fit.phase_origin == "right heel strike"
+    delta = ankle_max_phase(ref)
+    np.testing.assert_allclose(fit.strides.starts, [(1 + delta) * float(ref.period)], atol=2e-3)
+    phases = jnp.asarray(PHASES)
+    np.testing.assert_allclose(deg(fit.reference.qpos(phases)), deg(ref.qpos(phases + delta)), atol=1.0)
+
+
+def test_no_whole_stride_is_refused(tmp_path, ref):
+    # 0.3 of a stride to 0.6 of the next: one heel strike, and the ends differ.
+    path = tmp_path / "short.mot"
+    write_strides(path, ref, [1.1, 1.1])
+    with pytest.raises(R.ReferenceFileError, match=r"no whole stride found: 1 right heel strike\(s\)"):
+        R.import_reference(path)
+
+
+def test_one_cycle_file_not_starting_at_heel_strike(tmp_path, ref):
+    path = tmp_path / "from_left.mot"
+    R.write_mot(ref.shifted(0.5), path)
+    fit = R.fit_reference(path)
+    assert fit.phase_origin == "span start"
+    np.testing.assert_allclose(fit.reference.coeffs, ref.shifted(0.5).coeffs, atol=1e-6)
+    late = (ankle_max_phase(ref) - 0.5) % 1.0
+    assert any(f"phase {late:.2f}" in n for n in fit.notes), fit.notes
+
+
+def test_mirrored_left_hip_is_refused(tmp_path, ref):
+    path = tmp_path / "gait2392.mot"
+    write_strides(path, ref, DURATIONS[:4], convention="gait2392")
+    with pytest.raises(ValueError, match="convention='gait2392'"):
+        R.import_reference(path)
+    back = R.import_reference(path, convention="gait2392")
+    assert float(back.speed) == pytest.approx(float(ref.stride_length) / DURATIONS[1:3].mean(), rel=0.01)
+
+
+def valid_mot(tmp_path, ref, **kw):
+    path = tmp_path / "ok.mot"
+    R.write_mot(ref, path, **kw)
+    return path, path.read_text().splitlines()
+
+
+@pytest.mark.parametrize(
+    "cell, fragment",
+    [
+        ("nan", "'knee_angle_r': nan is not a finite number"),
+        ("inf", "'knee_angle_r': inf is not a finite number"),
+        ("-1e30", "'knee_angle_r': -1e+30 deg is out of range; allowed |value| <= 180 deg"),
+        ("abc", "'knee_angle_r': 'abc' is not a number"),
+    ],
+)
+def test_bad_values_name_file_line_column(tmp_path, ref, cell, fragment):
+    path, lines = valid_mot(tmp_path, ref)
+    # write_mot: 6 header lines, the column names on line 7, data row r on line 8 + r.
+    columns = lines[6].split("\t")
+    row = lines[17].split("\t")
+    row[columns.index("knee_angle_r")] = cell
+    lines[17] = "\t".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(R.ReferenceFileError) as err:
+        R.import_reference(path)
+    assert str(err.value).startswith(f"{path}: line 18, column {fragment}")
+
+
+def test_radians_read_as_degrees_hint(tmp_path, ref):
+    path, lines = valid_mot(tmp_path, ref, in_degrees=False)
+    lines[9] = lines[9].replace(lines[9].split("\t")[1], "1e30", 1)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(
+        R.ReferenceFileError,
+        match=r"line 10, column 'hip_flexion_r': 1e\+30 rad is out of "
+        r"range; allowed \|value\| <= 3.14159 rad \(degrees in a file read as radians",
+    ):
+        R.import_reference(path)
+
+
+def test_malformed_files(tmp_path, ref):
+    path, lines = valid_mot(tmp_path, ref)
+    ragged = tmp_path / "ragged.mot"
+    ragged.write_text("\n".join(lines[:20] + [lines[20] + "\t1.0"] + lines[21:]) + "\n")
+    with pytest.raises(
+        R.ReferenceFileError,
+        match=f"{ragged}: line 21 has 16 values, but the header "
+        r"\(line 7\) names 15 columns",
+    ):
+        R.import_reference(ragged)
+    binary = tmp_path / "binary.mot"
+    binary.write_bytes(b"\x89HDF\r\n\x1a\n\x00\x00\x00" + bytes(range(256)))
+    with pytest.raises(R.ReferenceFileError, match=f"{binary}: binary data \\(NUL byte at offset 8\\)"):
+        R.import_reference(binary)
+    short = tmp_path / "short.mot"
+    short.write_text("\n".join(lines[:12]) + "\n")  # 5 data rows
+    with pytest.raises(
+        R.ReferenceFileError, match=f"{short}: 5 data rows; fitting 8 harmonics needs at least 17"
+    ):
+        R.import_reference(short)
+    empty = tmp_path / "empty.mot"
+    empty.write_text("\n".join(lines[:7]) + "\n")
+    with pytest.raises(
+        R.ReferenceFileError, match=f"{empty}: no data rows after the column header \\(line 7\\)"
+    ):
+        R.import_reference(empty)
+    backwards = tmp_path / "backwards.mot"
+    swapped = lines[:30] + [lines[31], lines[30]] + lines[32:]
+    backwards.write_text("\n".join(swapped) + "\n")
+    with pytest.raises(R.ReferenceFileError, match=f"{backwards}: line 32: time .* does not increase"):
+        R.import_reference(backwards)
+
+
+def test_bad_json_reference(tmp_path, ref):
+    path = tmp_path / "ref.json"
+    R.save_reference(ref, path)
+    data = json.loads(path.read_text())
+    bad = dict(data, joints={**data["joints"], "knee_angle_r": [float("nan")] * 17})
+    path.write_text(json.dumps(bad))  # json writes NaN, which json.load reads back
+    with pytest.raises(R.ReferenceFileError, match=f"{path}: coefficients and period_s must be finite"):
+        R.load_reference(path)
+    bad = dict(data, joints={**data["joints"], "knee_angle_r": [1e30] + [0.0] * 16})
+    path.write_text(json.dumps(bad))
+    with pytest.raises(R.ReferenceFileError, match=r"knee_angle_r reaches 1e\+30 rad"):
+        R.load_reference(path)
+    bad = dict(data, pelvis={**data["pelvis"], "forward_velocity": [1e30] + [0.0] * 16})
+    path.write_text(json.dumps(bad))
+    with pytest.raises(R.ReferenceFileError, match=r"speed .* 1e\+30 m/s is not in \(0, 3\]"):
+        R.load_reference(path)
+    path.write_text("{not json")
+    with pytest.raises(R.ReferenceFileError, match=f"{path}: not a reference JSON"):
+        R.load_reference(path)
+
+
+def test_fit_cli_writes_loadable_reference_and_plot(tmp_path, ref, capsys):
+    src = tmp_path / "walk.mot"
+    write_strides(src, ref, DURATIONS, sagittal=True, treadmill=True, noise_deg=0.5)
+    out, png = tmp_path / "my_ref.json", tmp_path / "fit.png"
+    argv = [str(src), "--speed", "1.25", "--missing-joints", "zero", "--out", str(out), "--plot", str(png)]
+    assert R.main(argv) == 0
+    captured = capsys.readouterr()
+    assert "5 stride(s) used" in captured.out and f"--env reference={out}" in captured.out
+    assert "warning:" in captured.err and "hip_rotation_l" in captured.err
+    with pytest.warns(UserWarning, match="held at 0 rad"):
+        fit = R.fit_reference(src, speed=1.25, missing_joints="zero")
+    back = R.load_reference(out)
+    np.testing.assert_allclose(back.coeffs, fit.reference.coeffs, atol=1e-12)
+    assert float(back.period) == pytest.approx(float(fit.reference.period)) and float(back.speed) == 1.25
+    stored = json.loads(out.read_text())
+    assert stored["source"]["file"] == str(src) and len(stored["source"]["sha256"]) == 64
+    assert stored["strides"]["durations_s"] == pytest.approx(list(DURATIONS[USED]), abs=0.02)
+    assert len(stored["strides"]["left_out_s"]) == 1
+    assert stored["speed"] == {"m_per_s": 1.25, "from": "speed="}
+    assert stored["options"]["missing_joints"] == "zero" and stored["filled_joints"][0] == "hip_adduction_r"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_clis_exit_2_on_bad_reference(tmp_path, ref, capsys):
+    from mjx_gait import train
+
+    path, lines = valid_mot(tmp_path, ref)
+    row = lines[10].split("\t")
+    row[3] = "nan"
+    lines[10] = "\t".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    for main, argv in (
+        (R.main, [str(path), "--out", str(tmp_path / "x.json")]),
+        (train.main, ["--env", f"reference={path}", "--output-dir", str(tmp_path / "run"), "--no-progress"]),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2
+        assert f"{path}: line 11, column" in err and "not a finite number" in err and "Traceback" not in err
+    assert not (tmp_path / "x.json").exists() and not (tmp_path / "run").exists()
+
+
+OPENSIM_MODELS = os.environ.get("OPENSIM_MODELS")
+
+
+@pytest.mark.skipif(
+    not OPENSIM_MODELS, reason="set OPENSIM_MODELS to a checkout of opensim-org/opensim-models"
+)
+def test_opensim_example_ik_results():
+    # OpenSim's example IK results (no licence stated, not committed): treadmill-like, ~1.22 s strides.
+    pipelines = Path(OPENSIM_MODELS) / "Pipelines"
+    fit = R.fit_reference(
+        pipelines / "Gait2392_Simbody/subject01_walk1_ik.mot", convention="gait2392", speed=1.25
+    )
+    assert int(fit.strides.used.sum()) == 2
+    np.testing.assert_allclose(fit.strides.durations, [1.224, 1.223], atol=0.01)
+    with pytest.raises(R.ReferenceFileError, match="not a walking speed"):
+        R.fit_reference(pipelines / "Gait2392_Simbody/subject01_walk1_ik.mot", convention="gait2392")
+    with pytest.warns(UserWarning, match="hip_adduction_r"):
+        fit = R.fit_reference(
+            pipelines / "Gait10dof18musc/OutputReference/IK/subject01_walk_IK.mot",
+            speed=1.25,
+            missing_joints="zero",
+        )
+    np.testing.assert_allclose(fit.strides.durations, [1.229], atol=0.01)
+
+
+def test_outside_joint_ranges(model, ref):
+    assert R.outside_joint_ranges(model, ref) == []
+    # Hip extension 0.5 rad (28.6 deg) further: past the model's -20 deg limit.
+    i = ref.index("hip_flexion_r")
+    coeffs = np.array(ref.coeffs)
+    coeffs[i, 0] -= 0.5
+    low = ref.replace(coeffs=coeffs)
+    lo = deg(np.asarray(low.qpos(jnp.asarray(np.arange(200) / 200)))[:, i].min())
+    (line,) = R.outside_joint_ranges(model, low)
+    assert line.startswith(f"hip_flexion_r spans {lo:.1f} to") and "range -20.0 to 135.0 deg" in line
