@@ -25,7 +25,7 @@ import jax
 from brax.envs.base import Env
 from tqdm import tqdm
 
-from mjx_gait import checkpoint, networks, ppo
+from mjx_gait import checkpoint, networks, ppo, reference
 from mjx_gait import config as config_lib
 from mjx_gait.config import EXO_ALPHA, STAGES, STUDY_WEAKNESS_ALPHAS, RunConfig
 from mjx_gait.env import IMPLS, EnvConfig, GaitEnv, resolve_impl
@@ -624,6 +624,11 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
         if isinstance(exc, RunError):
             raise
         raise RunError(f"invalid env config: {exc}") from exc
+    if env_config.reference is not None:
+        try:  # a bad file fails here, not after the model compiles
+            reference.load_reference(env_config.reference)
+        except (OSError, ValueError) as exc:
+            raise RunError(f"--env reference={env_config.reference}: {exc}") from exc
     try:
         return RunConfig(
             stage=stage,
