@@ -9,12 +9,20 @@ actuator `Exo_R` on `ankle_angle_r`, ctrl in [-1, 0], 100 N·m peak, 1.165 kg on
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import logging
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 import mujoco
 import numpy as np
+
+log = logging.getLogger(__name__)
+
+# myo-sim composes myolegs26 with MjSpec.attach(prefix=""), which warns that the spec may not save as XML
+# (names could clash); renaming with a prefix would change the model, and we never save it.
+_EXPECTED_WARNINGS = ("Attaching a spec with an empty prefix",)
 
 MUSCLE_BASES = (
     "abd",
@@ -165,9 +173,7 @@ def build_spec(*, exo: bool = False, options: ModelOptions | None = None) -> muj
     import myo_sim
 
     options = options or ModelOptions()
-    with warnings.catch_warnings():
-        # myo_sim attaches its fragments with an empty prefix; harmless for a compiled model.
-        warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+    with mujoco_warnings_logged():
         spec = myo_sim.load_spec("myolegs26")
     spec.modelname = "mjx_gait_myolegs26" + ("_exo" if exo else "")
 
@@ -230,9 +236,30 @@ def build_spec(*, exo: bool = False, options: ModelOptions | None = None) -> muj
 
 
 def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Attaching a spec with an empty prefix")
+    with mujoco_warnings_logged():
         return spec.compile()
+
+
+@contextlib.contextmanager
+def mujoco_warnings_logged() -> Iterator[None]:
+    """MuJoCo's C warnings go to this module's logger meanwhile (debug for the expected ones above).
+
+    MuJoCo's default handler prints them and appends them to MUJOCO_LOG.TXT in the current folder;
+    `MjSpec.compile` repeats them as Python warnings, of which the expected ones are dropped."""
+
+    def handler(message: str) -> None:
+        expected = message.startswith(_EXPECTED_WARNINGS)
+        log.log(logging.DEBUG if expected else logging.WARNING, "MuJoCo: %s", message)
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(handler)
+    try:
+        with warnings.catch_warnings():
+            for text in _EXPECTED_WARNINGS:
+                warnings.filterwarnings("ignore", message=text)
+            yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def _foot_sphere_name(side: str, suffix: str) -> str:
