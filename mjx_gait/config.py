@@ -3,14 +3,18 @@
 References: paper Method (stage 1 baseline at alpha 1 without exo; stage 2 fine-tuning to each weakness
 level; joint human+exo training at alpha 0.5); Brax/Playground store the config next to each checkpoint.
 
-The JSON form is `dataclasses.asdict` with tuples as lists; `from_dict` rebuilds the frozen dataclasses
-(nested ones from the type of the field's default) and so re-runs every `__post_init__` check.
+The JSON form is `dataclasses.asdict` with tuples as lists; `from_dict` checks every value against its
+field's annotation, rebuilds the frozen dataclasses and so re-runs every `__post_init__` check.
 """
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
+import functools
 import math
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any
 
@@ -95,30 +99,124 @@ def _jsonable(value):
     return value
 
 
-def from_dict(cls, data: Mapping[str, Any]):
-    """Rebuild `cls` (a config dataclass) from `to_dict`'s output; unknown keys are an error."""
+def from_dict(cls, data: Mapping[str, Any], _path: str = ""):
+    """Rebuild `cls` (a config dataclass) from `to_dict`'s output; unknown keys are an error.
+
+    Each value is checked against its field's annotation first (nested dataclasses, tuples, `X | None`),
+    so a wrong type is named with its field instead of failing later in a comparison. Integral numbers
+    (3e2) are accepted for int fields, ints for float fields, true/false only for bool fields."""
     if not isinstance(data, Mapping):
-        raise ValueError(f"{cls.__name__} config must be a JSON object, got {type(data).__name__}")
+        raise ValueError(f"{cls.__name__} config must be a JSON object, got {_kind(data)}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; known: {sorted(fields)}")
-    kwargs = {}
-    for name, value in data.items():
-        default = _field_default(fields[name])
-        if dataclasses.is_dataclass(default) and isinstance(value, Mapping):
-            kwargs[name] = from_dict(type(default), value)
-        else:
-            kwargs[name] = _as_tuples(value)
+        where = f" in {_path.rstrip('.')}" if _path else ""
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}{where}; known: {sorted(fields)}")
+    hints = _type_hints(cls)
+    kwargs = {name: _coerce(value, hints.get(name, Any), f"{_path}{name}") for name, value in data.items()}
     return cls(**kwargs)
 
 
-def _field_default(field: dataclasses.Field):
-    if field.default is not dataclasses.MISSING:
-        return field.default
-    if field.default_factory is not dataclasses.MISSING:
-        return field.default_factory()
-    return None
+@functools.cache
+def _type_hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+class _Mismatch(ValueError):
+    def __init__(self, path: str, value, hint):
+        self.path = path
+        super().__init__(f"{path}={value!r}: expected {_describe(hint)}, got {_kind(value)}")
+
+
+def _coerce(value, hint, path: str):
+    """`value` as the annotation `hint` wants it (tuples for lists); `_Mismatch` naming `path` if not."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any:
+        return _as_tuples(value)
+    if hint is type(None):
+        if value is None:
+            return None
+        raise _Mismatch(path, value, hint)
+    if origin in (types.UnionType, typing.Union):
+        errors = []
+        for option in args:
+            try:
+                return _coerce(value, option, path)
+            except _Mismatch as err:
+                errors.append(err)
+        # A value that reached inside one option (a list for a tuple) is reported from there.
+        raise next((e for e in errors if e.path != path), _Mismatch(path, value, hint))
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, Mapping):
+            raise _Mismatch(path, value, hint)
+        return from_dict(hint, value, f"{path}.")
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise _Mismatch(path, value, hint)
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise _Mismatch(path, value, hint)
+    if hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return value  # an int as given, so that messages repeat what the user wrote
+        raise _Mismatch(path, value, hint)
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise _Mismatch(path, value, hint)
+    if origin is tuple:
+        if isinstance(value, Mapping) and len(args) == 2 and args[1] is Ellipsis:
+            value = list(value.items())  # {"soleus_r": 0.5} for ((muscle, scale), ...)
+        if not isinstance(value, list | tuple):
+            raise _Mismatch(path, value, hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise _Mismatch(path, value, hint)
+        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin in (Mapping, dict, collections.abc.Mapping):
+        if not isinstance(value, Mapping):
+            raise _Mismatch(path, value, hint)
+        key_hint, value_hint = args or (Any, Any)
+        return {
+            _coerce(k, key_hint, f"{path}.{k}"): _coerce(v, value_hint, f"{path}.{k}")
+            for k, v in value.items()
+        }
+    return _as_tuples(value)
+
+
+def _describe(hint) -> str:
+    """An annotation in JSON's words: number, integer, [number, ...], RewardConfig object, ..."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_describe(a) for a in args)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"[{_describe(args[0])}, ...]"
+        return "[" + ", ".join(_describe(a) for a in args) + "]"
+    if origin in (Mapping, dict, collections.abc.Mapping):
+        key_hint, value_hint = args or (Any, Any)
+        return f"{{{_describe(key_hint)}: {_describe(value_hint)}}}"
+    if dataclasses.is_dataclass(hint):
+        return f"{hint.__name__} object"
+    names = {bool: "true or false", int: "integer", float: "number", str: "string", type(None): "null"}
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _kind(value) -> str:
+    """The JSON type of a value, as `_describe` names types."""
+    if isinstance(value, bool):
+        return "true/false"
+    for kind, name in ((type(None), "null"), (int, "integer"), (float, "number"), (str, "string")):
+        if isinstance(value, kind):
+            return name
+    if isinstance(value, list | tuple):
+        return "list"
+    return "object" if isinstance(value, Mapping) else type(value).__name__
 
 
 def _as_tuples(value):
