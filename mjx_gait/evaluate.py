@@ -24,6 +24,15 @@ A policy is any jit-traceable, deterministic `policy(obs_dict) -> action [action
 
 from __future__ import annotations
 
+import sys
+
+if __name__ == "__main__":
+    # `python -m mjx_gait.evaluate`: check the arguments before the slow imports below (jax, mujoco.mjx),
+    # then run the imported module mjx_gait.evaluate, not this copy of it.
+    from mjx_gait._cli import evaluate_main
+
+    sys.exit(evaluate_main())
+
 import argparse
 import contextlib
 import dataclasses
@@ -33,7 +42,6 @@ import json
 import logging
 import math
 import re
-import sys
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -45,9 +53,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_gait import figures, paper
+from mjx_gait import _cli, figures, paper
 from mjx_gait import metrics as metrics_lib
-from mjx_gait.env import IMPLS, EnvConfig, GaitEnv, Trace
+from mjx_gait._cli import parse_sweep
+from mjx_gait.env import EnvConfig, GaitEnv, Trace
 from mjx_gait.paper import Condition
 
 log = logging.getLogger(__name__)
@@ -757,82 +766,13 @@ def write_results(
     return written
 
 
-def parse_sweep(spec: str) -> np.ndarray:
-    """ "START:STOP:STEP" -> alphas as `np.arange` (STOP excluded), e.g. "1.0:0.2:-0.05" -> 1.0 ... 0.25.
-    A positive STEP with START > STOP is read as descending. Raises ValueError naming the spec."""
-    parts = spec.split(":")
-    try:
-        if len(parts) != 3:
-            raise ValueError
-        start, stop, step = (float(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"--sweep {spec!r}: expected START:STOP:STEP, e.g. 1.0:0.2:-0.05") from None
-    if not all(math.isfinite(v) for v in (start, stop, step)) or step == 0:
-        raise ValueError(f"--sweep {spec!r}: START, STOP and STEP must be finite and STEP non-zero")
-    if (stop - start) * step < 0:
-        step = -step
-    count = math.ceil((stop - start) / step - 1e-9)
-    if count < 1:
-        raise ValueError(f"--sweep {spec!r} is empty")
-    alphas = np.round(start + step * np.arange(count), 6)
-    if not np.all((alphas > 0) & (alphas <= 1)):
-        raise ValueError(f"--sweep {spec!r}: every alpha must be in (0, 1], got {alphas.tolist()}")
-    return alphas
-
-
-def _parser() -> argparse.ArgumentParser:
-    defaults = metrics_lib.MetricsConfig()
-    p = argparse.ArgumentParser(
-        prog="python -m mjx_gait.evaluate",
-        description="Evaluate gait policies (batched, deterministic); write Table 1 and Figs. 2-5.",
-    )
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", nargs="+", metavar="PATH", help="checkpoints (mjx_gait.checkpoint)")
-    src.add_argument("--policy", choices=sorted(POLICIES), help="a built-in policy instead of a checkpoint")
-    p.add_argument(
-        "--condition",
-        nargs="+",
-        metavar="LABEL",
-        help="condition labels such as alpha=0.50 or alpha=0.50+exo: one per checkpoint (default: its stored "
-        "config), or the conditions to run --policy on (default alpha=1.00)",
-    )
-    p.add_argument("--output-dir", required=True, type=Path)
-    p.add_argument("--n-envs", type=int, default=32, help="envs per seed and condition (default 32)")
-    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per env (default 10)")
-    p.add_argument(
-        "--steady-state",
-        type=float,
-        default=defaults.steady_state_start,
-        help=f"s; gait cycles before this are transient (default {defaults.steady_state_start})",
-    )
-    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (envs are pooled)")
-    p.add_argument(
-        "--sweep",
-        metavar="START:STOP:STEP",
-        help="evaluate every source at these right-leg strengths in one call, e.g. 1.0:0.2:-0.05",
-    )
-    p.add_argument("--video", action="store_true", help="render env 0 of each condition (EGL or OSMesa)")
-    p.add_argument("--impl", choices=IMPLS, help="MJX implementation (default: the stored config's)")
-    return p
-
-
 def _sources(args, parser) -> list[tuple[Policy | str, EnvConfig, Condition | None, str]]:
     """(policy or built-in name, env config, condition or None, source label) per evaluation."""
-    labels = None
-    if args.condition:
-        try:
-            labels = [Condition.parse(c) for c in args.condition]
-        except ValueError as err:
-            parser.error(f"--condition: {err}")
+    labels = [Condition.parse(c) for c in args.condition] if args.condition else None  # checked by _cli
     if args.policy:
         labels = labels or [Condition(1.0)]
         source = f"policy={args.policy}"
         return [(args.policy, EnvConfig(exo=c.exo, alpha=c.alpha), c, source) for c in labels]
-    if labels is not None and len(labels) != len(args.checkpoint):
-        parser.error(f"--condition: got {len(labels)} labels for {len(args.checkpoint)} checkpoints")
-    for path in args.checkpoint:
-        if not Path(path).exists():
-            parser.error(f"--checkpoint {path}: no such file or directory")
     out = []
     for i, path in enumerate(args.checkpoint):
         try:
@@ -848,23 +788,15 @@ def _sources(args, parser) -> list[tuple[Policy | str, EnvConfig, Condition | No
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point (`python -m mjx_gait.evaluate --help`). Bad arguments exit with status 2."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if args.n_envs < 1:
-        parser.error(f"--n-envs {args.n_envs}: must be a positive integer")
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        parser.error(f"--seconds {args.seconds}: must be a positive number")
-    if not (math.isfinite(args.steady_state) and 0 <= args.steady_state < args.seconds):
-        parser.error(f"--steady-state {args.steady_state}: must be >= 0 and below --seconds {args.seconds}")
-    alphas = None
-    if args.sweep is not None:
-        try:
-            alphas = parse_sweep(args.sweep)
-        except ValueError as err:
-            parser.error(str(err))
+    return _cli.evaluate_main(argv)
+
+
+def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas) -> int:
+    """Evaluate arguments that `_cli.check_evaluate_args` has passed (alphas: its --sweep values)."""
     sources = _sources(args, parser)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     metrics_config = metrics_lib.MetricsConfig(steady_state_start=args.steady_state)
+    _cli.enable_compilation_cache()
 
     evaluations = []
     for policy, env_config, label, source in sources:
@@ -899,6 +831,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         print(json.dumps({"source": source, **dataclasses.asdict(t)}))
         evaluations.append(ev)
+    if args.overwrite:
+        _cli.remove_results(args.output_dir)  # now, not before: a failed evaluation keeps the old results
     written = write_results(evaluations, args.output_dir, sweep=alphas is not None, video=args.video)
     print(f"wrote {len(written)} files to {args.output_dir}")
     return 0
@@ -930,6 +864,3 @@ __all__ = [
     "write_results",
     "zero_policy",
 ]
-
-if __name__ == "__main__":
-    sys.exit(main())

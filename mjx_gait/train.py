@@ -10,13 +10,21 @@ Host code only: the device work is `ppo.make_ppo`'s jitted `update_fn`, compiled
 
 from __future__ import annotations
 
+import sys
+
+if __name__ == "__main__":
+    # `python -m mjx_gait.train`: check the arguments before the slow imports below (jax, brax), then run
+    # the imported module mjx_gait.train, not this copy of it.
+    from mjx_gait._cli import train_main
+
+    sys.exit(train_main())
+
 import argparse
 import dataclasses
 import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -25,10 +33,10 @@ import jax
 from brax.envs.base import Env
 from tqdm import tqdm
 
-from mjx_gait import checkpoint, networks, ppo
+from mjx_gait import _cli, checkpoint, networks, ppo
 from mjx_gait import config as config_lib
-from mjx_gait.config import EXO_ALPHA, STAGES, STUDY_WEAKNESS_ALPHAS, RunConfig
-from mjx_gait.env import IMPLS, EnvConfig, GaitEnv, resolve_impl
+from mjx_gait.config import EXO_ALPHA, STUDY_WEAKNESS_ALPHAS, RunConfig
+from mjx_gait.env import EnvConfig, GaitEnv, resolve_impl
 
 STAGE_DEFAULTS: dict[str, tuple[float, bool]] = {
     "baseline": (1.0, False),
@@ -393,191 +401,7 @@ def run_study(
     return results
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value.is_integer() or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
-    return int(value)
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
-def _alpha(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (0.0 < value <= 1.0):
-        raise argparse.ArgumentTypeError(
-            f"{text} is outside (0, 1]: alpha is the right leg's strength fraction"
-        )
-    return value
-
-
-def _override(text: str) -> tuple[str, object]:
-    name, sep, raw = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"{text!r} is not FIELD=VALUE")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw  # a bare string, e.g. critic_obs=state
-    return name.strip(), value
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m mjx_gait.train",
-        description=(
-            "Train one stage of the weakness/exoskeleton study with multi-agent PPO, or the whole study "
-            "(--study). Without flags: a ~2 minute CPU check, the tiny preset for 2048 env steps of the "
-            "healthy baseline, into runs/baseline."
-        ),
-        epilog=(
-            "Stages (paper Method): baseline = healthy model (alpha 1, no exo); weakness = fine-tune a "
-            "baseline checkpoint to right-leg strength alpha; exo = train human + exo jointly (default "
-            "alpha 0.5) from a weakness checkpoint, with a newly initialized exo actor. The run directory "
-            "holds run_config.json, progress.csv and checkpoints/<iteration>/. XLA executables are cached "
-            "in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax)."
-        ),
-    )
-    stage = parser.add_argument_group("stage")
-    stage.add_argument(
-        "--stage", choices=STAGES, default="baseline", help="which stage to train (default: %(default)s)"
-    )
-    stage.add_argument(
-        "--alpha",
-        type=_alpha,
-        default=None,
-        help="right-leg muscle strength in (0, 1] (default: 1.0 for baseline, 0.5 for weakness and exo)",
-    )
-    stage.add_argument(
-        "--exo",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="with the right-ankle exoskeleton and its actor (default: only for --stage exo)",
-    )
-    stage.add_argument(
-        "--init-checkpoint",
-        metavar="PATH",
-        default=None,
-        help="start from this checkpoint's networks and normalizer (a run directory, its checkpoints/ or "
-        "one checkpoints/<iteration>); required by --stage weakness and exo. Networks the run has and the "
-        "checkpoint lacks (the exo actor) are newly initialized",
-    )
-    stage.add_argument(
-        "--study",
-        action="store_true",
-        help="run the whole study: baseline -> weakness 0.75, 0.5, 0.25 (each from the baseline) -> exo at "
-        "0.5 (from weakness 0.5), each into its own subfolder of --output-dir. Re-running the same command "
-        "skips finished stages and resumes an interrupted one",
-    )
-    training = parser.add_argument_group("training")
-    training.add_argument(
-        "--preset",
-        choices=sorted(ppo.PRESETS),
-        default="tiny",
-        help="PPO settings, a key of mjx_gait.ppo.PRESETS (default: %(default)s)",
-    )
-    training.add_argument(
-        "--steps",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="env steps of the stage, e.g. 4e8 (default: the preset's num_timesteps; 2048 for tiny)",
-    )
-    training.add_argument(
-        "--transfer-steps",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="with --study: env steps of each weakness and exo stage (default: --steps)",
-    )
-    training.add_argument(
-        "--num-envs",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="parallel envs (default: the preset's); the minibatch size is scaled to keep the preset's "
-        "number of minibatches",
-    )
-    training.add_argument(
-        "--episode-length",
-        type=_positive_int,
-        default=None,
-        metavar="N",
-        help="time limit in control steps at 30 Hz (default: the preset's)",
-    )
-    training.add_argument(
-        "--seed", type=_non_negative_int, default=0, help="random seed, >= 0 (default: %(default)s)"
-    )
-    training.add_argument(
-        "--impl",
-        choices=IMPLS + ("auto",),
-        default="auto",
-        help="MJX implementation; auto: warp on an NVIDIA GPU where warp-lang is installed, else jax "
-        "(default: %(default)s)",
-    )
-    training.add_argument(
-        "--ppo",
-        type=_override,
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="set any PPOConfig field, VALUE as JSON (e.g. --ppo learning_rate=1e-4 --ppo num_epochs=10)",
-    )
-    training.add_argument(
-        "--env",
-        type=_override,
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="set any EnvConfig field, dotted for nested ones (e.g. --env target_speed=1.0 "
-        "--env reward.qpos=0.6)",
-    )
-    output = parser.add_argument_group("output")
-    output.add_argument(
-        "--output-dir",
-        metavar="DIR",
-        default=None,
-        help="run directory (default: runs/<stage>[_<alpha>], or runs/study with --study)",
-    )
-    output.add_argument(
-        "--checkpoint-every",
-        type=_positive_int,
-        default=10,
-        metavar="K",
-        help="iterations between checkpoints; one is always written at the end (default: %(default)s)",
-    )
-    output.add_argument(
-        "--keep-checkpoints",
-        type=_positive_int,
-        default=3,
-        metavar="N",
-        help="how many of the latest checkpoints are kept (default: %(default)s)",
-    )
-    output.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue the run in --output-dir from its last checkpoint (its config must match; --steps may "
-        "change); starts it if there is none yet",
-    )
-    output.add_argument(
-        "--overwrite", action="store_true", help="delete the run already in --output-dir and start again"
-    )
-    output.add_argument("--no-progress", action="store_true", help="no progress bar (the CSV log is kept)")
-    return parser
+build_parser = _cli.train_parser
 
 
 def _apply_overrides(base: dict, overrides: Sequence[tuple[str, object]], flag: str) -> dict:
@@ -616,8 +440,9 @@ def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
 
 def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> RunConfig:
     try:
-        env_config = EnvConfig(exo=exo, alpha=alpha, impl=resolve_impl(args.impl),
-                               episode_length=ppo_config.episode_length)
+        env_config = EnvConfig(
+            exo=exo, alpha=alpha, impl=resolve_impl(args.impl), episode_length=ppo_config.episode_length
+        )
         env_dict = _apply_overrides(config_lib.to_dict(env_config), args.env, "--env")
         env_config = config_lib.from_dict(EnvConfig, env_dict)
     except (TypeError, ValueError) as exc:
@@ -638,17 +463,13 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
         raise RunError(str(exc)) from exc
 
 
-def _enable_compilation_cache() -> None:
-    # mjx.step compiles in about a minute on CPU; the cache makes a second run (or a resume) start at once.
-    if jax.config.jax_compilation_cache_dir is None:
-        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.expanduser("~/.cache/mjx_gait/jax")
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """`python -m mjx_gait.train` (`--help`); bad arguments exit with status 2."""
+    return _cli.train_main(argv)
+
+
+def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """Run arguments that `_cli.check_train_args` has passed; errors go to `parser.error` (exit 2)."""
     try:
         _run(args)
     except (RunError, checkpoint.CheckpointError) as exc:
@@ -662,20 +483,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args) -> None:
     progress = not args.no_progress
     if args.study:
-        given = [
-            flag
-            for flag, value in (
-                ("--stage", args.stage != "baseline"),
-                ("--alpha", args.alpha is not None),
-                ("--exo/--no-exo", args.exo is not None),
-                ("--init-checkpoint", args.init_checkpoint is not None),
-            )
-            if value
-        ]
-        if given:
-            raise RunError(f"--study runs every stage itself; it takes no {', '.join(given)}")
-        if args.resume and args.overwrite:
-            raise RunError("--resume and --overwrite exclude each other: continue the study, or replace it")
         steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
         main_ppo = _ppo_config(args, steps)
         transfer_ppo = main_ppo if args.transfer_steps is None else _ppo_config(args, args.transfer_steps)
@@ -686,29 +493,25 @@ def _run(args) -> None:
             return _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint)
 
         plan = study_plan(output_dir.expanduser().absolute(), make_run)
-        _enable_compilation_cache()
+        _cli.enable_compilation_cache()
         run_study(output_dir, plan, overwrite=args.overwrite, progress=progress)
         return
-    if args.transfer_steps is not None:
-        raise RunError("--transfer-steps only applies to --study; give the stage's length with --steps")
     default_alpha, default_exo = STAGE_DEFAULTS[args.stage]
     alpha = default_alpha if args.alpha is None else args.alpha
     exo = default_exo if args.exo is None else args.exo
     steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
     run = _make_run_config(args, _ppo_config(args, steps), args.stage, alpha, exo, args.init_checkpoint)
-    if run.stage != "baseline" and run.init_checkpoint is None:
-        source = "the baseline run" if run.stage == "weakness" else "the alpha-0.5 weakness run"
-        raise RunError(
-            f"--stage {run.stage} needs --init-checkpoint PATH: it fine-tunes {source} (paper Method)"
-        )
     if run.init_checkpoint is not None:
         # Pin the step now: the source run may go on and write newer checkpoints.
         directory, step = checkpoint.resolve_checkpoint(run.init_checkpoint)
         run = dataclasses.replace(run, init_checkpoint=str(directory / str(step)))
     output_dir = Path(args.output_dir or Path("runs") / _stage_name(args.stage, run.env.alpha_value))
-    _enable_compilation_cache()
+    if args.resume and _is_empty(output_dir):
+        _say(f"{output_dir}: --resume found no run there; starting a new run")
+    _cli.enable_compilation_cache()
     train_stage(run, output_dir, resume=args.resume, overwrite=args.overwrite, progress=progress)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _is_empty(directory: Path) -> bool:
+    """No such folder, or an empty one (a folder with other files is refused by `prepare_run_dir`)."""
+    return not directory.exists() or (directory.is_dir() and not any(directory.iterdir()))

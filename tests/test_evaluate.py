@@ -392,8 +392,14 @@ def test_cli_smoke_zero_policy(tmp_path, capsys):
         "--video",
         "--output-dir",
         str(tmp_path),
+        "--overwrite",
     ]
+    # An earlier evaluation's files are replaced (a stale fig4 removed); other files are kept.
+    for name in ("results.json", "fig4_exo_comparison.png"):
+        (tmp_path / name).write_text("earlier")
+    (tmp_path / "notes.txt").write_text("mine")
     assert ev.main(argv) == 0
+    assert (tmp_path / "notes.txt").read_text() == "mine"
     out = capsys.readouterr().out
     timing = json.loads(next(line for line in out.splitlines() if line.startswith("{")))
     assert timing["env_seconds"] == pytest.approx(4.0) and timing["env_seconds_per_s"] > 0

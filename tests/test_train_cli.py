@@ -70,7 +70,7 @@ def test_help_mentions_every_flag(capsys):
         (["--exo"], "got alpha=1.0, exo=True"),
         (["--stage", "weakness"], "needs --init-checkpoint PATH"),
         (
-            ["--stage", "exo", "--no-exo", "--init-checkpoint", "/no/run"],
+            ["--stage", "exo", "--no-exo", "--init-checkpoint", "."],
             "stage 'exo' needs exo=True, got exo=False",
         ),
         (["--stage", "weakness", "--init-checkpoint", "."], "no checkpoint in"),

@@ -1,0 +1,397 @@
+"""Argument parsing and the checks that need no JAX, for `python -m mjx_gait.train` and `... .evaluate`.
+
+Importing jax, brax and mujoco.mjx takes 5-20 s; this module imports none of them, so that a bad flag is
+answered at once. `train.main` and `evaluate.main` come here too: one parser and one check per CLI. The
+names below repeat the library's (`config.STAGES`, `env.IMPLS`, `ppo.PRESETS`, `evaluate.POLICIES`,
+`metrics.MetricsConfig`), which tests/test_cli_light.py compares.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mjx_gait.paper import Condition
+
+STAGES = ("baseline", "weakness", "exo")
+IMPLS = ("jax", "warp")
+PRESETS = ("gpu", "paper", "tiny")
+POLICIES = ("passive", "zero")
+STEADY_STATE_START = 2.0
+
+RESULT_FILES = ("results.json", "conditions.json", "per_env.npz", "table1.md", "table1.csv")
+RESULT_PATTERNS = ("fig[0-9]_*.png", "alpha_sweep.png", "video_*.mp4", "video_*.gif")
+"""What `evaluate.write_results` writes into a folder (figures and videos by pattern)."""
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value.is_integer() or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    return int(value)
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def alpha(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (0.0 < value <= 1.0):
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside (0, 1]: alpha is the right leg's strength fraction"
+        )
+    return value
+
+
+def override(text: str) -> tuple[str, object]:
+    name, sep, raw = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not FIELD=VALUE")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare string, e.g. critic_obs=state
+    return name.strip(), value
+
+
+def train_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_gait.train",
+        description=(
+            "Train one stage of the weakness/exoskeleton study with multi-agent PPO, or the whole study "
+            "(--study). Without flags: a ~2 minute CPU check, the tiny preset for 2048 env steps of the "
+            "healthy baseline, into runs/baseline."
+        ),
+        epilog=(
+            "Stages (paper Method): baseline = healthy model (alpha 1, no exo); weakness = fine-tune a "
+            "baseline checkpoint to right-leg strength alpha; exo = train human + exo jointly (default "
+            "alpha 0.5) from a weakness checkpoint, with a newly initialized exo actor. The run directory "
+            "holds run_config.json, progress.csv and checkpoints/<iteration>/. XLA executables are cached "
+            "in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax)."
+        ),
+    )
+    stage = parser.add_argument_group("stage")
+    stage.add_argument(
+        "--stage", choices=STAGES, default="baseline", help="which stage to train (default: %(default)s)"
+    )
+    stage.add_argument(
+        "--alpha",
+        type=alpha,
+        default=None,
+        help="right-leg muscle strength in (0, 1] (default: 1.0 for baseline, 0.5 for weakness and exo)",
+    )
+    stage.add_argument(
+        "--exo",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with the right-ankle exoskeleton and its actor (default: only for --stage exo)",
+    )
+    stage.add_argument(
+        "--init-checkpoint",
+        metavar="PATH",
+        default=None,
+        help="start from this checkpoint's networks and normalizer (a run directory, its checkpoints/ or "
+        "one checkpoints/<iteration>); required by --stage weakness and exo. Networks the run has and the "
+        "checkpoint lacks (the exo actor) are newly initialized",
+    )
+    stage.add_argument(
+        "--study",
+        action="store_true",
+        help="run the whole study: baseline -> weakness 0.75, 0.5, 0.25 (each from the baseline) -> exo at "
+        "0.5 (from weakness 0.5), each into its own subfolder of --output-dir. Re-running the same command "
+        "skips finished stages and resumes an interrupted one",
+    )
+    training = parser.add_argument_group("training")
+    training.add_argument(
+        "--preset",
+        choices=PRESETS,
+        default="tiny",
+        help="PPO settings, a key of mjx_gait.ppo.PRESETS (default: %(default)s)",
+    )
+    training.add_argument(
+        "--steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="env steps of the stage, e.g. 4e8 (default: the preset's num_timesteps; 2048 for tiny)",
+    )
+    training.add_argument(
+        "--transfer-steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="with --study: env steps of each weakness and exo stage (default: --steps)",
+    )
+    training.add_argument(
+        "--num-envs",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="parallel envs (default: the preset's); the minibatch size is scaled to keep the preset's "
+        "number of minibatches",
+    )
+    training.add_argument(
+        "--episode-length",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="time limit in control steps at 30 Hz (default: the preset's)",
+    )
+    training.add_argument(
+        "--seed", type=non_negative_int, default=0, help="random seed, >= 0 (default: %(default)s)"
+    )
+    training.add_argument(
+        "--impl",
+        choices=IMPLS + ("auto",),
+        default="auto",
+        help="MJX implementation; auto: warp on an NVIDIA GPU where warp-lang is installed, else jax "
+        "(default: %(default)s)",
+    )
+    training.add_argument(
+        "--ppo",
+        type=override,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set any PPOConfig field, VALUE as JSON (e.g. --ppo learning_rate=1e-4 --ppo num_epochs=10)",
+    )
+    training.add_argument(
+        "--env",
+        type=override,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set any EnvConfig field, dotted for nested ones (e.g. --env target_speed=1.0 "
+        "--env reward.qpos=0.6)",
+    )
+    output = parser.add_argument_group("output")
+    output.add_argument(
+        "--output-dir",
+        metavar="DIR",
+        default=None,
+        help="run directory (default: runs/<stage>[_<alpha>], or runs/study with --study)",
+    )
+    output.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=10,
+        metavar="K",
+        help="iterations between checkpoints; one is always written at the end (default: %(default)s)",
+    )
+    output.add_argument(
+        "--keep-checkpoints",
+        type=positive_int,
+        default=3,
+        metavar="N",
+        help="how many of the latest checkpoints are kept (default: %(default)s)",
+    )
+    output.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --output-dir from its last checkpoint (its config must match; --steps may "
+        "change); starts it if there is none yet",
+    )
+    output.add_argument(
+        "--overwrite", action="store_true", help="delete the run already in --output-dir and start again"
+    )
+    output.add_argument("--no-progress", action="store_true", help="no progress bar (the CSV log is kept)")
+    return parser
+
+
+def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The flag combinations that need no config: `parser.error` (exit 2) on the first bad one."""
+    if args.resume and args.overwrite:
+        parser.error("--resume and --overwrite exclude each other: continue the run, or replace it")
+    if args.study:
+        given = [
+            flag
+            for flag, value in (
+                ("--stage", args.stage != "baseline"),
+                ("--alpha", args.alpha is not None),
+                ("--exo/--no-exo", args.exo is not None),
+                ("--init-checkpoint", args.init_checkpoint is not None),
+            )
+            if value
+        ]
+        if given:
+            parser.error(f"--study runs every stage itself; it takes no {', '.join(given)}")
+        return
+    if args.transfer_steps is not None:
+        parser.error("--transfer-steps only applies to --study; give the stage's length with --steps")
+    if args.stage != "baseline" and args.init_checkpoint is None:
+        source = "the baseline run" if args.stage == "weakness" else "the alpha-0.5 weakness run"
+        parser.error(
+            f"--stage {args.stage} needs --init-checkpoint PATH: it fine-tunes {source} (paper Method)"
+        )
+    if args.init_checkpoint is not None:
+        path = Path(args.init_checkpoint).expanduser().absolute()
+        if not path.exists():
+            parser.error(f"--init-checkpoint: checkpoint {str(path)!r} does not exist")
+
+
+def parse_sweep(spec: str) -> np.ndarray:
+    """ "START:STOP:STEP" -> alphas as `np.arange` (STOP excluded), e.g. "1.0:0.2:-0.05" -> 1.0 ... 0.25.
+    A positive STEP with START > STOP is read as descending. Raises ValueError naming the spec."""
+    parts = spec.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        start, stop, step = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--sweep {spec!r}: expected START:STOP:STEP, e.g. 1.0:0.2:-0.05") from None
+    if not all(math.isfinite(v) for v in (start, stop, step)) or step == 0:
+        raise ValueError(f"--sweep {spec!r}: START, STOP and STEP must be finite and STEP non-zero")
+    if (stop - start) * step < 0:
+        step = -step
+    count = math.ceil((stop - start) / step - 1e-9)
+    if count < 1:
+        raise ValueError(f"--sweep {spec!r} is empty")
+    alphas = np.round(start + step * np.arange(count), 6)
+    if not np.all((alphas > 0) & (alphas <= 1)):
+        raise ValueError(f"--sweep {spec!r}: every alpha must be in (0, 1], got {alphas.tolist()}")
+    return alphas
+
+
+def evaluate_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m mjx_gait.evaluate",
+        description="Evaluate gait policies (batched, deterministic); write the metrics, Table 1 and the "
+        "figures: Figs. 2-3 (the conditions without exo), Fig. 4 (only where alpha 0.5 is evaluated with and "
+        "without exo), Fig. 5 (each exo condition) and, with --sweep, the alpha sweep.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", nargs="+", metavar="PATH", help="checkpoints (mjx_gait.checkpoint)")
+    src.add_argument("--policy", choices=POLICIES, help="a built-in policy instead of a checkpoint")
+    p.add_argument(
+        "--condition",
+        nargs="+",
+        metavar="LABEL",
+        help="condition labels such as alpha=0.50 or alpha=0.50+exo: one per checkpoint (default: its stored "
+        "config), or the conditions to run --policy on (default alpha=1.00)",
+    )
+    p.add_argument("--output-dir", required=True, type=Path, metavar="DIR", help="folder for the results")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results already in --output-dir (the files an evaluation writes; others are kept)",
+    )
+    p.add_argument("--n-envs", type=int, default=32, help="envs per seed and condition (default 32)")
+    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per env (default 10)")
+    p.add_argument(
+        "--steady-state",
+        type=float,
+        default=STEADY_STATE_START,
+        help=f"s; gait cycles before this are transient (default {STEADY_STATE_START})",
+    )
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (envs are pooled)")
+    p.add_argument(
+        "--sweep",
+        metavar="START:STOP:STEP",
+        help="evaluate every source at these right-leg strengths in one call, e.g. 1.0:0.2:-0.05",
+    )
+    p.add_argument("--video", action="store_true", help="render env 0 of each condition (EGL or OSMesa)")
+    p.add_argument("--impl", choices=IMPLS, help="MJX implementation (default: the stored config's)")
+    return p
+
+
+def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> np.ndarray | None:
+    """Every check of the evaluate flags that loads nothing; returns the --sweep alphas (or None)."""
+    if args.n_envs < 1:
+        parser.error(f"--n-envs {args.n_envs}: must be a positive integer")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        parser.error(f"--seconds {args.seconds}: must be a positive number")
+    if not (math.isfinite(args.steady_state) and 0 <= args.steady_state < args.seconds):
+        parser.error(f"--steady-state {args.steady_state}: must be >= 0 and below --seconds {args.seconds}")
+    alphas = None
+    if args.sweep is not None:
+        try:
+            alphas = parse_sweep(args.sweep)
+        except ValueError as err:
+            parser.error(str(err))
+    if args.condition:
+        try:
+            labels = [Condition.parse(c) for c in args.condition]
+        except ValueError as err:
+            parser.error(f"--condition: {err}")
+        if args.checkpoint and len(labels) != len(args.checkpoint):
+            parser.error(f"--condition: got {len(labels)} labels for {len(args.checkpoint)} checkpoints")
+    for path in args.checkpoint or ():
+        if not Path(path).exists():
+            parser.error(f"--checkpoint {path}: no such file or directory")
+    out = args.output_dir
+    if out.exists() and not out.is_dir():
+        parser.error(f"output directory {str(out)!r} is a file")
+    found = existing_results(out)
+    if found and not args.overwrite:
+        parser.error(
+            f"output directory {str(out)!r} already holds evaluation results ({', '.join(found[:4])}"
+            f"{', ...' if len(found) > 4 else ''}); pass --overwrite to replace them, or choose another "
+            f"--output-dir"
+        )
+    return alphas
+
+
+def existing_results(directory: Path) -> list[str]:
+    """Names of the files in `directory` that an evaluation writes (`RESULT_FILES`, `RESULT_PATTERNS`)."""
+    if not directory.is_dir():
+        return []
+    names = {name for name in RESULT_FILES if (directory / name).is_file()}
+    for pattern in RESULT_PATTERNS:
+        names.update(p.name for p in directory.glob(pattern) if p.is_file())
+    return sorted(names)
+
+
+def remove_results(directory: Path) -> None:
+    """Delete an earlier evaluation's files (only those), so that none of them mixes with the new ones."""
+    for name in existing_results(directory):
+        (directory / name).unlink()
+
+
+def enable_compilation_cache() -> None:
+    """Keep compiled XLA programs in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax), unless a
+    cache is set already: mjx.step compiles in about a minute on CPU, so the next run starts at once."""
+    import jax
+
+    if jax.config.jax_compilation_cache_dir is None:
+        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.expanduser("~/.cache/mjx_gait/jax")
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    """`python -m mjx_gait.train`: the arguments are checked before jax is imported."""
+    parser = train_parser()
+    args = parser.parse_args(argv)
+    check_train_args(parser, args)
+    from mjx_gait import train
+
+    return train.run_parsed(parser, args)
+
+
+def evaluate_main(argv: Sequence[str] | None = None) -> int:
+    """`python -m mjx_gait.evaluate`: the arguments are checked before jax is imported."""
+    parser = evaluate_parser()
+    args = parser.parse_args(argv)
+    alphas = check_evaluate_args(parser, args)
+    from mjx_gait import evaluate
+
+    return evaluate.run_parsed(parser, args, alphas)

@@ -1,0 +1,295 @@
+"""What both CLIs do before and around the heavy imports: argument errors without jax, import-time settings
+made through hooks (XLA:CPU dispatch, the missing-warp lines), MuJoCo's warnings kept out of the output and
+of MUJOCO_LOG.TXT, evaluate's --overwrite, the compilation cache, and the config type checks of --env/--ppo.
+
+Subprocesses run with this checkout first on PYTHONPATH and a temporary folder as cwd, so what they print
+and leave behind is what a user would see.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import mjx_gait
+from mjx_gait import _cli, config, metrics, ppo, train
+from mjx_gait import env as env_lib
+from mjx_gait import evaluate as ev
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("jax", "jaxlib", "brax", "flax", "mujoco", "mujoco.mjx", "optax", "orbax")
+
+
+def _python(args, cwd, extra_env=None, timeout=300) -> tuple[subprocess.CompletedProcess, float]:
+    env = {k: v for k, v in os.environ.items() if k != "MJX_GAIT_CPU_ASYNC_DISPATCH"}
+    env.update({"PYTHONPATH": str(ROOT), **(extra_env or {})})
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    return proc, time.perf_counter() - t0
+
+
+def test_cli_names_match_the_library():
+    assert _cli.STAGES == config.STAGES
+    assert _cli.IMPLS == env_lib.IMPLS
+    assert _cli.PRESETS == tuple(sorted(ppo.PRESETS))
+    assert _cli.POLICIES == tuple(sorted(ev.POLICIES))
+    assert _cli.STEADY_STATE_START == metrics.MetricsConfig().steady_state_start
+    assert ev.parse_sweep is _cli.parse_sweep and train.build_parser is _cli.train_parser
+
+
+@pytest.mark.parametrize(
+    "module, argv, fragment",
+    [
+        ("mjx_gait.train", ["--seed", "-1"], "argument --seed: '-1' must be >= 0"),
+        ("mjx_gait.train", ["--stage", "exo"], "--stage exo needs --init-checkpoint PATH"),
+        ("mjx_gait.train", ["--init-checkpoint", "/no/such/run"], "checkpoint '/no/such/run' does not exist"),
+        ("mjx_gait.evaluate", ["--policy", "zero", "--n-envs", "0", "--output-dir", "out"], "--n-envs 0"),
+    ],
+)
+def test_argument_errors_come_before_the_heavy_imports(module, argv, fragment, tmp_path):
+    proc, seconds = _python(["-m", module, *argv], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert fragment in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists() and not (tmp_path / "runs").exists()
+    # The same check in one process: nothing heavy was imported (a heavy import takes 5-20 s here).
+    main = "train_main" if module.endswith("train") else "evaluate_main"
+    script = (
+        "import sys\nfrom mjx_gait import _cli\n"
+        f"try:\n    _cli.{main}({argv!r})\nexcept SystemExit as e:\n    print('exit', e.code)\n"
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+    )
+    proc, _ = _python(["-c", script], tmp_path)
+    assert proc.stdout.split("\n")[:2] == ["exit 2", "[]"], proc.stdout + proc.stderr
+    assert seconds < 5.0, f"{seconds:.1f} s to an argument error"
+
+
+def test_import_mjx_gait_is_light_and_keeps_its_api(tmp_path):
+    script = (
+        "import sys, mjx_gait\n"
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+        "print(callable(mjx_gait.build_model), callable(mjx_gait.make_env), mjx_gait.__version__)"
+    )
+    proc, _ = _python(["-c", script], tmp_path)
+    assert proc.stdout.splitlines() == ["[]", f"True True {mjx_gait.__version__}"], proc.stderr
+
+
+@pytest.mark.parametrize(
+    "imports, env, expected",
+    [
+        ("import mjx_gait, jax", {}, "False"),  # set when jax is imported later
+        ("import jax, mjx_gait", {}, "False"),  # set at once when jax came first
+        ("import mjx_gait.env", {}, "False"),
+        ("import mjx_gait, jax", {"MJX_GAIT_CPU_ASYNC_DISPATCH": "1"}, "True"),
+    ],
+)
+def test_cpu_async_dispatch_is_off_wherever_jax_is_imported(imports, env, expected, tmp_path):
+    script = f"{imports}\nfrom jax._src import xla_bridge\nprint(xla_bridge._CPU_ENABLE_ASYNC_DISPATCH.value)"
+    proc, _ = _python(["-c", script], tmp_path, env)
+    assert proc.stdout.strip() == expected, proc.stderr
+
+
+_BUILD = """
+import logging, sys
+{block}
+import mjx_gait
+m = mjx_gait.build_model(exo=True)
+import mjx_gait.env, mujoco
+print("nu", m.nu, "handler restored", mujoco.get_mju_user_warning() is None)
+"""
+
+
+def test_model_build_without_warp_prints_nothing_and_leaves_no_log(tmp_path):
+    # warp-lang absent (as in a plain install; this venv has it for the warp tests).
+    proc, _ = _python(["-c", _BUILD.format(block="sys.modules['warp'] = None")], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    output = proc.stdout + proc.stderr
+    assert proc.stdout.strip() == "nu 27 handler restored True", output
+    for noise in ("Failed to import", "empty prefix", "WARNING"):
+        assert noise not in output, output
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+    # The lines are at debug level, for whoever asks for them.
+    block = (
+        "sys.modules['warp'] = None\nlogging.basicConfig(level=logging.DEBUG, format='%(name)s: %(message)s')"
+    )
+    proc, _ = _python(["-c", _BUILD.format(block=block)], tmp_path)
+    assert "mjx_gait._import_hooks: Failed to import warp:" in proc.stderr
+    assert "mjx_gait.model: MuJoCo: Attaching a spec with an empty prefix" in proc.stderr
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_a_broken_warp_install_still_reports_itself(tmp_path):
+    broken = tmp_path / "site" / "warp"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text("raise ImportError('broken warp for this test')\n")
+    env = {"PYTHONPATH": f"{tmp_path / 'site'}{os.pathsep}{ROOT}"}
+    proc, _ = _python(["-c", "import mjx_gait, mujoco.mjx"], tmp_path, env)
+    assert "Failed to import warp: broken warp for this test" in proc.stdout
+
+
+def test_mujoco_warnings_while_building_are_logged_not_written(tmp_path, monkeypatch, caplog):
+    import mujoco
+
+    from mjx_gait import model
+
+    monkeypatch.chdir(tmp_path)
+    parent, child = mujoco.MjSpec(), mujoco.MjSpec()
+    child.worldbody.add_body(name="b")
+    m = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><freejoint/><geom size='1'/></body></worldbody></mujoco>"
+    )
+    d = mujoco.MjData(m)
+    d.qpos[0] = float("nan")
+    with caplog.at_level("DEBUG", logger="mjx_gait.model"), model.mujoco_warnings_logged():
+        parent.attach(child, prefix="", frame=parent.worldbody.add_frame())  # expected: debug
+        mujoco.mj_checkPos(m, d)  # any other: warning
+    records = [(r.levelname, r.getMessage()) for r in caplog.records]
+    assert records[0][0] == "DEBUG" and "empty prefix" in records[0][1], records
+    assert records[1][0] == "WARNING" and "QPOS" in records[1][1], records
+    assert mujoco.get_mju_user_warning() is None and not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def _exit(main, argv, capsys) -> tuple[int, str]:
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    captured = capsys.readouterr()
+    return info.value.code, captured.out + captured.err
+
+
+def test_evaluate_refuses_a_folder_with_results_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "results.json").write_text('{"mine": 1}')
+    (out / "per_env.npz").write_bytes(b"old")
+    code, text = _exit(ev.main, ["--policy", "zero", "--output-dir", str(out)], capsys)
+    assert code == 2 and "Traceback" not in text
+    assert (
+        f"output directory {str(out)!r} already holds evaluation results (per_env.npz, results.json)" in text
+    )
+    assert "pass --overwrite to replace them" in text
+    assert (out / "results.json").read_text() == '{"mine": 1}'
+
+    (tmp_path / "file").write_text("x")
+    code, text = _exit(ev.main, ["--policy", "zero", "--output-dir", str(tmp_path / "file")], capsys)
+    assert code == 2 and "is a file" in text
+
+
+def test_remove_results_deletes_only_what_an_evaluation_writes(tmp_path):
+    names = ["results.json", "conditions.json", "per_env.npz", "table1.md", "table1.csv",
+             "fig2_joint_angles.png", "fig5_exo_torque_alpha_0.50_exo.png", "alpha_sweep.png",
+             "video_alpha_1.00.mp4", "video_alpha_0.50.gif"]  # fmt: skip
+    for name in [*names, "notes.txt", "my_fig.png"]:
+        (tmp_path / name).write_text("x")
+    (tmp_path / "fig9_dir.png").mkdir()
+    assert _cli.existing_results(tmp_path) == sorted(names)
+    _cli.remove_results(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig9_dir.png", "my_fig.png", "notes.txt"]
+
+
+_CACHE = """
+from mjx_gait import _cli
+import jax
+{before}
+_cli.enable_compilation_cache()
+print(jax.config.jax_compilation_cache_dir)
+"""
+
+
+def test_enable_compilation_cache(tmp_path):
+    env = {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
+    proc, _ = _python(["-c", _CACHE.format(before="")], tmp_path, env)
+    assert proc.stdout.strip() == str(tmp_path / "cache"), proc.stderr
+    # A cache set already (by a test suite, a notebook) is kept.
+    before = f"jax.config.update('jax_compilation_cache_dir', {str(tmp_path / 'mine')!r})"
+    proc, _ = _python(["-c", _CACHE.format(before=before)], tmp_path, env)
+    assert proc.stdout.strip() == str(tmp_path / "mine"), proc.stderr
+
+
+_STOP_AT_EVALUATE = """
+import sys, jax
+import mjx_gait.evaluate as ev
+
+def stop(*args, **kwargs):
+    print("cache", jax.config.jax_compilation_cache_dir)
+    sys.exit(0)
+
+ev.evaluate = stop
+ev.main(["--policy", "zero", "--output-dir", {out!r}])
+"""
+
+
+def test_evaluate_uses_the_compilation_cache(tmp_path):
+    # Stop at the first evaluation, after the env is built: the cache must be set by then.
+    script = _STOP_AT_EVALUATE.format(out=str(tmp_path / "out"))
+    proc, _ = _python(["-c", script], tmp_path, {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")})
+    assert proc.stdout.strip().splitlines()[-1] == f"cache {tmp_path / 'cache'}", proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (
+            ["--env", "target_speed=fast"],
+            "invalid env config: target_speed='fast': expected number, got string",
+        ),
+        (["--env", "exo=1"], "exo=1: expected true or false, got integer"),
+        (["--env", "episode_length=true"], "episode_length=True: expected integer, got true/false"),
+        (["--env", "reward.qpos=high"], "reward.qpos='high': expected number, got string"),
+        (
+            ["--env", 'reward.qpos_joint_weights=[1, "a"]'],
+            "reward.qpos_joint_weights[1]='a': expected number",
+        ),
+        (["--env", "reward=3"], "reward=3: expected RewardConfig object, got integer"),
+        (["--env", "reference=3"], "reference=3: expected string or null, got integer"),
+        (["--env", "alpha=weak"], "alpha='weak': expected number or [[string, number], ...], got string"),
+        (["--ppo", "num_epochs=2.5"], "invalid PPO config: num_epochs=2.5: expected integer, got number"),
+        (["--ppo", "anneal_learning_rate=1"], "anneal_learning_rate=1: expected true or false, got integer"),
+        (["--ppo", "max_grad_norm=big"], "max_grad_norm='big': expected number or null, got string"),
+        (["--ppo", "critic_hidden_sizes=64"], "critic_hidden_sizes=64: expected [integer, ...], got integer"),
+        (
+            ["--ppo", 'actor_hidden_sizes={"human": [64, "x"]}'],
+            "actor_hidden_sizes.human[1]='x': expected integer",
+        ),
+    ],
+)
+def test_override_types_are_named(argv, fragment, tmp_path, capsys):
+    code, text = _exit(train.main, [*argv, "--output-dir", str(tmp_path / "run"), "--no-progress"], capsys)
+    assert code == 2 and fragment in text, text
+    assert "Traceback" not in text and not (tmp_path / "run").exists()
+
+
+def test_overrides_of_the_right_type_are_accepted():
+    base = config.to_dict(env_lib.EnvConfig())
+    cfg = config.from_dict(
+        env_lib.EnvConfig,
+        {**base, "target_speed": 1, "episode_length": 3e2, "alpha": {"soleus_r": 0.5}, "reference": None},
+    )
+    assert cfg.target_speed == 1
+    assert cfg.episode_length == 300 and isinstance(cfg.episode_length, int)
+    assert cfg.alpha == (("soleus_r", 0.5),)
+    ppo_cfg = config.from_dict(
+        ppo.PPOConfig,
+        {**config.to_dict(ppo.PRESETS["tiny"]), "max_grad_norm": None, "critic_hidden_sizes": [8]},
+    )
+    assert ppo_cfg.max_grad_norm is None and ppo_cfg.critic_hidden_sizes == (8,)
+
+
+def test_resume_into_an_empty_folder_says_it_starts_a_new_run(tmp_path, capsys, monkeypatch):
+    calls = []
+    monkeypatch.setattr(train, "train_stage", lambda run, run_dir, **kw: calls.append((Path(run_dir), kw)))
+    new = tmp_path / "new"
+    assert train.main(["--resume", "--no-progress", "--output-dir", str(new)]) == 0
+    assert f"{new}: --resume found no run there; starting a new run" in capsys.readouterr().out
+    assert calls[0][0] == new and calls[0][1]["resume"] is True
+
+    held = tmp_path / "held"
+    held.mkdir()
+    (held / "run_config.json").write_text(json.dumps({}))
+    assert train.main(["--resume", "--no-progress", "--output-dir", str(held)]) == 0
+    assert "starting a new run" not in capsys.readouterr().out
