@@ -70,7 +70,7 @@ def test_help_mentions_every_flag(capsys):
         (["--exo"], "got alpha=1.0, exo=True"),
         (["--stage", "weakness"], "needs --init-checkpoint PATH"),
         (
-            ["--stage", "exo", "--no-exo", "--init-checkpoint", "/no/run"],
+            ["--stage", "exo", "--no-exo", "--init-checkpoint", "."],
             "stage 'exo' needs exo=True, got exo=False",
         ),
         (["--stage", "weakness", "--init-checkpoint", "."], "no checkpoint in"),
@@ -188,7 +188,8 @@ def test_signal_stops_after_the_iteration_with_a_checkpoint_that_resumes(signame
 
     run_dir = tmp_path / "run"
     # 10M env steps: far more than the test lets it run; checkpoints only every 1000 iterations.
-    proc = _toy_cli("--steps", "1e7", "--no-progress", "--checkpoint-every", "1000", "--output-dir", str(run_dir))
+    proc = _toy_cli("--steps", "1e7", "--no-progress", "--checkpoint-every", "1000",
+                    "--output-dir", str(run_dir))
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
         if (run_dir / checkpoint.PROGRESS_CSV).is_file() and len(checkpoint.read_progress(run_dir)) >= 3:
