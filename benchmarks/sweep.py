@@ -4,6 +4,7 @@
         --root /tmp/sweep --max-minutes 20 [--concurrent] [--steps 5e7]
     python -m benchmarks.sweep collect --name levers --root /tmp/sweep [--device "NVIDIA H100"]
     python -m benchmarks.sweep plot benchmarks/results/sweeps/<folder>
+    python -m benchmarks.sweep curve results/baseline      # one run: RUN/curve.png
 
 `run` starts `python -m mjx_gait.train` once per variant (the variants file maps a name to its extra CLI
 arguments, e.g. `["--preset", "walk", "--env", "observe_heading=true"]`) into `ROOT/<name>/`, resuming
@@ -236,6 +237,37 @@ def plot(folder: str | os.PathLike) -> Path:
     return path
 
 
+def curve(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """Episode length and reward per step (with its terms) of one run against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    rows = read_csv(run_dir / "progress.csv")
+    x = [r["env_steps"] / 1e6 for r in rows]
+    fig, (ax_len, ax_rew) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax_len.plot(x, [r["episode/length"] for r in rows], lw=1.2)
+    ax_len.set_ylabel("episode length (control steps, 30 Hz)")
+    ax_rew.plot(x, [r["rollout/reward"] for r in rows], lw=1.4, label="total")
+    for term in ("qpos", "qvel", "ee", "delta_a"):
+        key = f"env/reward/{term}"
+        if key in rows[0]:
+            ax_rew.plot(x, [r[key] for r in rows], lw=0.9, label=f"r_{term} (unweighted)")
+    ax_rew.set_ylabel("reward per control step")
+    ax_rew.legend(fontsize=7)
+    for ax in (ax_len, ax_rew):
+        ax.set_xlabel("env steps (M)")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{run_dir.name}: {len(rows)} iterations, {x[-1]:.1f}M env steps", fontsize=10)
+    fig.tight_layout()
+    path = Path(out) if out else run_dir / "curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.sweep", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -257,7 +289,13 @@ def main(argv=None) -> int:
     p_col.add_argument("--note", default="")
     p_plot = sub.add_parser("plot", help="overlay the curves of a collected sweep folder")
     p_plot.add_argument("folder")
+    p_curve = sub.add_parser("curve", help="plot one run's episode length and reward against env steps")
+    p_curve.add_argument("run_dir")
+    p_curve.add_argument("--out", default=None)
     args = parser.parse_args(argv)
+    if args.command == "curve":
+        print(curve(args.run_dir, args.out))
+        return 0
     if args.command == "run":
         return run(args)
     if args.command == "collect":

@@ -358,11 +358,15 @@ def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
     directory, step = resolve_checkpoint(path)
     manager = _manager(directory, read_only=True)
     try:
+        # Targets from the stored shapes, placed on this host's default device: without them orbax
+        # places arrays as they were saved, and refuses a GPU run's checkpoint on a CPU ("topology").
+        targets = {item: _abstract_from_stored(directory / str(step) / item)
+                   for item in ("params", "normalizer")}
         restored = manager.restore(
             step,
             args=ocp.args.Composite(
-                params=ocp.args.StandardRestore(),
-                normalizer=ocp.args.StandardRestore(),
+                params=ocp.args.StandardRestore(targets["params"]),
+                normalizer=ocp.args.StandardRestore(targets["normalizer"]),
                 config=ocp.args.JsonRestore(),
                 metadata=ocp.args.JsonRestore(),
             ),
@@ -394,6 +398,13 @@ def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
         metadata=dict(restored["metadata"]),
         path=directory / str(step),
     )
+
+
+def _abstract_from_stored(item_dir: Path):
+    """ShapeDtypeStructs on the default device for every array of one stored item."""
+    tree = ocp.StandardCheckpointHandler().metadata(item_dir).tree
+    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=sharding), tree)
 
 
 def _normalizer_from_tree(tree: Mapping) -> running_statistics.RunningStatisticsState:

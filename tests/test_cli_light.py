@@ -7,11 +7,11 @@ and leave behind is what a user would see.
 """
 
 import json
-import types
 import os
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import pytest

@@ -223,3 +223,54 @@ def test_time_budget_stops_with_a_checkpoint_and_exit_3(toy_env, capsys, tmp_pat
     assert checkpoint.resolve_checkpoint(run_dir)[1] == 1
     code, text = _exit_code(["--max-minutes", "0", "--output-dir", str(run_dir)], capsys)
     assert code == 2 and "'0' must be a positive number" in text
+
+
+def test_failed_transfer_or_resume_changes_nothing_on_disk(toy_env, capsys, tmp_path):
+    base = tmp_path / "baseline"
+    assert train.main([*FAST, "--output-dir", str(base)]) == 0
+    capsys.readouterr()
+    # A transfer that cannot work (networks built differently) fails before the run folder exists,
+    # so the same command fails the same way again instead of meeting a stub run.
+    exo = tmp_path / "exo"
+    argv = [*FAST, "--stage", "exo", "--init-checkpoint", str(base), "--ppo", "activation=\"relu\"",
+            "--output-dir", str(exo)]
+    for _ in range(2):
+        code, text = _exit_code(argv, capsys)
+        assert code == 2 and "ppo.activation: stored 'tanh', this run 'relu'" in text
+        assert not exo.exists()
+    # A refused resume leaves the stored run config byte for byte.
+    stored = (base / checkpoint.RUN_CONFIG).read_bytes()
+    code, text = _exit_code([*FAST, "--output-dir", str(base), "--resume", "--ppo", "num_epochs=3"], capsys)
+    assert code == 2 and "differing fields" in text
+    assert (base / checkpoint.RUN_CONFIG).read_bytes() == stored
+
+
+def test_diverging_training_stops_and_keeps_the_last_good_checkpoint(toy_env, capsys, monkeypatch, tmp_path):
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_gait import ppo
+
+    real = ppo.make_ppo
+
+    def poisoned(env, config, *args, **kwargs):
+        init_fn, update_fn = real(env, config, *args, **kwargs)
+
+        def update(state):
+            state, metrics = update_fn(state)
+            bad = state.iteration >= 3  # the third iteration leaves NaN parameters
+            params = jax.tree.map(lambda x: jnp.where(bad, jnp.nan, x), state.params)
+            return state.replace(params=params), metrics
+
+        return init_fn, jax.jit(update)
+
+    monkeypatch.setattr(train.ppo, "make_ppo", poisoned)
+    run_dir = tmp_path / "run"
+    code = train.main(["--steps", "640", "--no-progress", "--checkpoint-every", "2",
+                       "--output-dir", str(run_dir)])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "training diverged at iteration 3: the parameters not finite" in err
+    assert "last good checkpoint is" in err and "checkpoints/2" in err and "Traceback" not in err
+    assert checkpoint.resolve_checkpoint(run_dir)[1] == 2
+    assert [r["iteration"] for r in checkpoint.read_progress(run_dir)] == [1, 2]

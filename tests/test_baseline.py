@@ -1,0 +1,38 @@
+"""The committed walking-baseline checkpoint (results/baseline, trained on a GPU) loads on the CPU."""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_gait import checkpoint, ppo
+
+BASELINE = Path(__file__).resolve().parents[1] / "results" / "baseline"
+
+
+@pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
+def test_committed_baseline_restores_on_this_host_and_acts():
+    from mjx_gait.env import GaitEnv
+
+    stored = checkpoint.restore_networks(BASELINE)  # verifies the stored checksums
+    run = stored.run_config
+    assert run.stage == "baseline" and run.env.alpha_value == 1.0 and not run.env.exo
+    assert not run.checkpoint_env_state  # compact: it travels and fits in git
+    assert stored.metadata["env_state"] is False
+    rows = checkpoint.read_progress(BASELINE)
+    # The log and the checkpoint agree: the curve ends at the checkpointed iteration.
+    assert rows[-1]["iteration"] == stored.metadata["iteration"]
+    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
+    total = sum(p.stat().st_size for p in (BASELINE / "checkpoints").rglob("*") if p.is_file())
+    assert total < 5 * 2**20
+    env = GaitEnv(dataclasses.replace(run.env, impl="jax"))  # trained with warp on a GPU
+    loaded = checkpoint.load_policy(BASELINE, env=env)
+    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    action = np.asarray(loaded.policy_fn(obs))
+    assert action.shape == (env.action_size,) and np.all(np.abs(action) <= 1.0)
+    # Trained, not fresh: its actions differ from those of the same networks at their initialization.
+    fresh = ppo.make_networks(env, run.ppo).init(jax.random.PRNGKey(run.seed))
+    fresh_action = np.asarray(ppo.make_policy(env, run.ppo)(fresh, stored.normalizer, obs))
+    assert np.abs(action - fresh_action).max() > 0.1
