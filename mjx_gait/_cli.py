@@ -63,6 +63,16 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def device_count(text: str) -> int | str:
+    """`--devices`: a positive integer, or "all" (every local device; resolved once jax is up)."""
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        return positive_int(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer or 'all'") from None
+
+
 def alpha(text: str) -> float:
     try:
         value = float(text)
@@ -178,6 +188,15 @@ def train_parser() -> argparse.ArgumentParser:
         default="auto",
         help="MJX implementation; auto: warp on an NVIDIA GPU where warp-lang is installed, else jax "
         "(default: %(default)s)",
+    )
+    training.add_argument(
+        "--devices",
+        type=device_count,
+        default=1,
+        metavar="N",
+        help="split the envs over N local devices (GPUs), or 'all', averaging the gradients; num_envs and "
+        "the minibatch size stay global, so N must divide both. Checkpoints do not depend on N: a run may "
+        "resume on another count (default: %(default)s)",
     )
     training.add_argument(
         "--ppo",

@@ -5,7 +5,8 @@ human+exo training at alpha 0.5 from the alpha-0.5 policy); Brax `brax/training/
 (host loop: compiled iteration, then log and checkpoint); MuJoCo Playground `learning/train_jax_ppo.py`
 (one CLI for every stage, `--load_checkpoint_path` for transfer).
 
-Host code only: the device work is `ppo.make_ppo`'s jitted `update_fn`, compiled once per stage.
+Host code only: the device work is `ppo.make_ppo`'s jitted `update_fn` (or, over several devices,
+`distributed.make_data_parallel_ppo`'s), compiled once per stage.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import numpy as np
 from brax.envs.base import Env
 from tqdm import tqdm
 
-from mjx_gait import _cli, checkpoint, networks, ppo, reference
+from mjx_gait import _cli, checkpoint, distributed, networks, ppo, reference
 from mjx_gait import config as config_lib
 from mjx_gait.config import EXO_ALPHA, STUDY_WEAKNESS_ALPHAS, RunConfig
 from mjx_gait.env import EnvConfig, GaitEnv, resolve_impl
@@ -222,6 +223,7 @@ def train_stage(
     on_iteration: Callable[[int, dict], None] | None = None,
     log: Callable[[str], None] = _say,
     max_minutes: float | None = None,
+    devices: int | str = 1,
 ) -> StageResult:
     """Train `run` into `run_dir`: checkpoints every `run.checkpoint_every` iterations and at the end,
     one CSV row per iteration, a tqdm bar. With `resume`, continue from the latest checkpoint there (a
@@ -232,11 +234,16 @@ def train_stage(
     end the run after the current iteration with a checkpoint; `StageResult.stopped` says why.
     `env` defaults to `build_env(run.env)`. `on_iteration(iteration, metrics)` is called after each
     iteration has been logged and checkpointed (tests use it to simulate a kill).
+
+    `devices` (a positive int, or "all" local devices) splits the envs over that many devices
+    (`distributed.make_data_parallel_ppo`). Checkpoints are the same as one device's, so a run may
+    resume on another count.
     """
     run_dir = Path(run_dir).expanduser().absolute()
     started = time.perf_counter()
     if max_minutes is not None and not max_minutes > 0:
         raise RunError(f"max_minutes={max_minutes!r}; must be > 0")
+    n_devices = _device_count(devices, run.ppo)
     total = run.num_iterations
     check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
     resuming = resume and checkpoint.is_run_dir(run_dir)
@@ -259,7 +266,13 @@ def train_stage(
         log(f"building the model and env (alpha {run.env.alpha_value}, exo {run.env.exo}, "
             f"impl {run.env.impl})")
         env = build_env(run.env)
-    init_fn, update_fn = ppo.make_ppo(env, run.ppo)
+    if n_devices > 1:
+        mesh = distributed.make_mesh(n_devices)
+        init_fn, update_fn = distributed.make_data_parallel_ppo(env, run.ppo, n_devices)
+        log(f"data parallel: {run.ppo.num_envs // n_devices} envs on each of {n_devices} "
+            f"{jax.default_backend()} devices")
+    else:
+        init_fn, update_fn = ppo.make_ppo(env, run.ppo)
     if metadata is None:
         # Inputs (transfer source included) are checked before anything is written.
         state = _initial_state(run, env, init_fn, log)
@@ -279,9 +292,14 @@ def train_stage(
                 how = "full checkpoint: exact continuation"
             log(f"{run_dir}: resuming at iteration {int(state.iteration)}/{total} ({how})")
         wall_before = 0.0 if metadata is None else float(metadata.get("wall_time_s", 0.0))
-        # Strongly typed and committed to the device, as a restored state is: a fresh and a resumed run
-        # then lower to the same program (and a resume finds it in the compilation cache).
-        state = jax.block_until_ready(jax.device_put(checkpoint.strong_types(state), jax.devices()[0]))
+        # Strongly typed and committed to the device (or the mesh), as a restored state is: a fresh and a
+        # resumed run then lower to the same program (and a resume finds it in the compilation cache).
+        state = checkpoint.strong_types(state)
+        if n_devices > 1:
+            state = distributed.shard_state(state, mesh)
+        else:
+            state = jax.device_put(state, jax.devices()[0])
+        state = jax.block_until_ready(state)
         init_s = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -401,6 +419,32 @@ def train_stage(
     return result
 
 
+def _device_count(devices: int | str, config: ppo.PPOConfig) -> int:
+    """How many devices `devices` (a positive int or "all") means here; RunError unless they are
+    available and each gets an equal share of the envs and of every minibatch."""
+    available = jax.local_device_count()
+    if devices == "all":
+        n_devices, named = available, f"all ({available})"
+    elif isinstance(devices, int | np.integer) and not isinstance(devices, bool) and devices > 0:
+        n_devices, named = int(devices), str(devices)
+    else:
+        raise RunError(f"--devices {devices!r}: must be a positive integer or 'all'")
+    # Checked before the device count, so the message names the config whatever the machine.
+    for name, flag in (("num_envs", "--num-envs"), ("minibatch_size", "--ppo minibatch_size")):
+        value = getattr(config, name)
+        if value % n_devices:
+            raise RunError(
+                f"--devices {named}: ppo.{name}={value} is not divisible by {n_devices}; each device needs "
+                f"an equal share: choose {flag} a multiple of {n_devices}, or another --devices"
+            )
+    if n_devices > available:
+        raise RunError(
+            f"--devices {named}: only {available} {jax.default_backend()} device(s) available here "
+            f"({', '.join(str(d) for d in jax.local_devices())})"
+        )
+    return n_devices
+
+
 def _check_finite(state: ppo.TrainState, metrics: Mapping[str, float], iteration: int,
                   last_saved: Path | None) -> None:
     """Refuse to continue (or checkpoint) from an iteration whose losses or parameters are not finite."""
@@ -500,10 +544,12 @@ def run_study(
     env_factory: Callable[[EnvConfig], Env] | None = None,
     log: Callable[[str], None] = _say,
     max_minutes: float | None = None,
+    devices: int | str = 1,
 ) -> list[StageResult]:
     """Run every stage of `plan` into its subfolder, in order. Finished stages are skipped and an
     interrupted one resumes, so re-running the same command continues the study. A stage stopped by a
-    signal or the time budget (`max_minutes` for the whole study) ends the study there."""
+    signal or the time budget (`max_minutes` for the whole study) ends the study there. `devices`: as
+    `train_stage`'s, for every stage."""
     output_dir = Path(output_dir).expanduser().absolute()
     names = {name for name, _ in plan} | {STUDY_FILE}
     if output_dir.exists() and not output_dir.is_dir():
@@ -518,6 +564,7 @@ def run_study(
         if overwrite:
             shutil.rmtree(output_dir)
     for name, run in plan:
+        _device_count(devices, run.ppo)  # before anything is written
         stage_dir = output_dir / name
         stored = checkpoint.read_run_config(stage_dir) if checkpoint.is_run_dir(stage_dir) else None
         differences = [] if stored is None else config_lib.resume_differences(stored, run)
@@ -541,7 +588,7 @@ def run_study(
             break
         results.append(
             train_stage(run, output_dir / name, resume=True, env=env, progress=progress, log=log,
-                        max_minutes=left)
+                        max_minutes=left, devices=devices)
         )
         if results[-1].stopped:
             break
@@ -656,7 +703,7 @@ def _run(args) -> list[StageResult]:
         plan = study_plan(output_dir.expanduser().absolute(), make_run)
         _cli.enable_compilation_cache()
         return run_study(output_dir, plan, overwrite=args.overwrite, progress=progress,
-                         max_minutes=args.max_minutes)
+                         max_minutes=args.max_minutes, devices=args.devices)
     default_alpha, default_exo = STAGE_DEFAULTS[args.stage]
     alpha = default_alpha if args.alpha is None else args.alpha
     exo = default_exo if args.exo is None else args.exo
@@ -672,7 +719,7 @@ def _run(args) -> list[StageResult]:
     _cli.enable_compilation_cache()
     return [
         train_stage(run, output_dir, resume=args.resume, overwrite=args.overwrite, progress=progress,
-                    max_minutes=args.max_minutes)
+                    max_minutes=args.max_minutes, devices=args.devices)
     ]
 
 

@@ -48,6 +48,7 @@ def test_cli_names_match_the_library():
     "module, argv, fragment",
     [
         ("mjx_gait.train", ["--seed", "-1"], "argument --seed: '-1' must be >= 0"),
+        ("mjx_gait.train", ["--devices", "0"], "argument --devices: '0' must be a positive integer or 'all'"),
         ("mjx_gait.train", ["--stage", "exo"], "--stage exo needs --init-checkpoint PATH"),
         ("mjx_gait.train", ["--init-checkpoint", "/no/such/run"], "checkpoint '/no/such/run' does not exist"),
         ("mjx_gait.evaluate", ["--policy", "zero", "--n-envs", "0", "--output-dir", "out"], "--n-envs 0"),

@@ -91,6 +91,16 @@ def test_help_mentions_every_flag(capsys):
         (["--resume", "--overwrite"], "--resume and --overwrite exclude each other"),
         (["--study", "--alpha", "0.5"], "--study runs every stage itself; it takes no --alpha"),
         (["--transfer-steps", "100"], "--transfer-steps only applies to --study"),
+        (["--devices", "0"], "argument --devices: '0' must be a positive integer or 'all'"),
+        (["--devices", "two"], "argument --devices: 'two' must be a positive integer or 'all'"),
+        (["--devices", "3"], "--devices 3: ppo.num_envs=8 is not divisible by 3; each device needs an equal"),
+        (
+            ["--num-envs", "6", "--ppo", "minibatch_size=3", "--devices", "2"],
+            "--devices 2: ppo.minibatch_size=3 is not divisible by 2",
+        ),
+        (["--study", "--devices", "3"], "--devices 3: ppo.num_envs=8 is not divisible by 3"),
+        # More devices than any test machine has; 64 divides the envs and the minibatch.
+        (["--num-envs", "64", "--devices", "64"], "--devices 64: only "),
     ],
 )
 def test_bad_input_exits_2_naming_the_value(argv, fragment, capsys, tmp_path):
@@ -100,6 +110,7 @@ def test_bad_input_exits_2_naming_the_value(argv, fragment, capsys, tmp_path):
     assert "Traceback" not in text
     # One line of error after argparse's usage lines.
     assert len([line for line in text.splitlines() if "error:" in line]) == 1
+    assert not (tmp_path / "run").exists()
 
 
 def test_runs_resumes_and_refuses_to_overwrite(toy_env, capsys, tmp_path):
