@@ -427,7 +427,12 @@ def load_policy(path: str | os.PathLike, env: Env | None = None) -> LoadedPolicy
     `env` defaults to the gait env of the checkpoint's config; pass one to skip building it (it must
     have the checkpoint's observation and action layout).
     """
-    checkpoint = restore_networks(path)
+    return policy_from_networks(restore_networks(path), env)
+
+
+def policy_from_networks(checkpoint: NetworksCheckpoint, env: Env | None = None) -> LoadedPolicy:
+    """`load_policy` of networks already restored (`restore_networks`), e.g. to build the env only once
+    for several checkpoints; `env` as in `load_policy`."""
     run_config = checkpoint.run_config
     if env is None:
         from mjx_gait.env import GaitEnv

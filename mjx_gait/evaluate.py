@@ -18,8 +18,10 @@ Choices where the paper is silent:
 - Time in the trace: sample i is at (i + 1) * dt after the reset (`step_with_trace` records the end of each
   block of `record_every` substeps); the metrics' steady-state start counts from sample 0.
 
-A policy is any jit-traceable, deterministic `policy(obs_dict) -> action [action_size]` for one env;
-`zero_policy`, `passive_policy`, `constant_policy` and `load_checkpoint_policy` make them.
+A policy is a checkpoint's `checkpoint.LoadedPolicy` (`load_checkpoint_policy`), a `constant_policy`
+(`zero_policy`, `passive_policy`) or any jit-traceable, deterministic `policy(obs_dict) -> action
+[action_size]` for one env. The rollout takes the policy's parameters as an argument, so one compiled
+program serves every checkpoint with the same env and network layout.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ import argparse
 import contextlib
 import dataclasses
 import functools
-import importlib
 import json
 import logging
 import math
@@ -53,8 +54,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_gait import _cli, figures, paper
+from mjx_gait import _cli, checkpoint, figures, paper, ppo
 from mjx_gait import metrics as metrics_lib
+from mjx_gait import results as results_lib
 from mjx_gait._cli import parse_sweep
 from mjx_gait.env import EnvConfig, GaitEnv, Trace
 from mjx_gait.paper import Condition
@@ -100,55 +102,60 @@ def passive_policy(env: GaitEnv) -> Policy:
 POLICIES: dict[str, Callable[[GaitEnv], Policy]] = {"zero": zero_policy, "passive": passive_policy}
 
 
+# PPOConfig fields that only steer training: checkpoints differing in them share one compiled rollout.
+_TRAINING_ONLY = (
+    "num_timesteps", "num_envs", "unroll_length", "minibatch_size", "num_epochs", "episode_length",
+    "action_repeat", "gamma", "gae_lambda", "learning_rate", "anneal_learning_rate", "adam_eps",
+    "max_grad_norm", "clip_epsilon", "value_clip_epsilon", "entropy_coef", "value_coef",
+    "normalize_advantages", "reward_scaling",
+)  # fmt: skip
+
+
+def _constant_apply(action, obs) -> jax.Array:
+    del obs
+    return action
+
+
 @dataclasses.dataclass(frozen=True)
-class LoadedPolicy:
-    """A checkpoint's policy and the env config it was trained on."""
-
+class _CallableApply:
     policy: Policy
-    env_config: EnvConfig
-    source: str
+
+    def __call__(self, params, obs) -> jax.Array:
+        del params
+        return self.policy(obs)
 
 
-def _unpack_loaded(loaded: Any) -> tuple[Policy | None, EnvConfig | None]:
-    """(policy, env config) from whatever `checkpoint.load_policy` returns: a (policy, config, ...)
-    sequence, or an object with `.policy` and `.env_config` (or `.config.env_config` / `.config.env`)."""
-    items = list(loaded) if isinstance(loaded, tuple | list) else []
-    candidates = items + [loaded]
-    policy = next((x for x in items if callable(x)), None)
-    if policy is None:
-        policy = getattr(loaded, "policy", None) or (loaded if callable(loaded) else None)
-    config = None
-    for obj in candidates:
-        for getter in (
-            lambda o: o,
-            lambda o: getattr(o, "env_config", None),
-            lambda o: getattr(getattr(o, "config", None), "env_config", None),
-            lambda o: getattr(getattr(o, "config", None), "env", None),
-        ):
-            value = getter(obj)
-            if isinstance(value, EnvConfig):
-                config = value
-                break
-        if config is not None:
-            break
-    return policy, config
+@dataclasses.dataclass(frozen=True)
+class _NetworkApply:
+    """A checkpoint's deterministic policy, `apply((params, normalizer), obs)`, keyed by the PPO settings
+    that shape it (`layout`, JSON), so checkpoints of one layout share one compiled rollout."""
+
+    layout: str
+
+    @classmethod
+    def of(cls, ppo_config: ppo.PPOConfig) -> _NetworkApply:
+        defaults = ppo.PPOConfig()
+        shaping = dataclasses.replace(ppo_config, **{k: getattr(defaults, k) for k in _TRAINING_ONLY})
+        return cls(json.dumps(dataclasses.asdict(shaping), sort_keys=True, default=list))
+
+    def bind(self, env: GaitEnv) -> Callable:
+        config = ppo.PPOConfig(**json.loads(self.layout))
+        policy = ppo.make_policy(env, config)
+        return lambda params, obs: policy(params[0], params[1], obs)
 
 
-def load_checkpoint_policy(path) -> LoadedPolicy:
-    """The deterministic policy and stored `EnvConfig` of a checkpoint, via `mjx_gait.checkpoint.load_policy`
-    (imported here, so evaluation works without it)."""
-    try:
-        checkpoint = importlib.import_module("mjx_gait.checkpoint")
-    except ImportError as err:
-        raise RuntimeError(
-            f"loading {path} needs mjx_gait.checkpoint, which is not importable: {err}"
-        ) from err
-    policy, config = _unpack_loaded(checkpoint.load_policy(path))
-    if policy is None or config is None:
-        raise RuntimeError(
-            f"mjx_gait.checkpoint.load_policy({str(path)!r}) gave no (policy callable, EnvConfig) pair"
-        )
-    return LoadedPolicy(policy=policy, env_config=config, source=str(path))
+def _apply_and_params(policy) -> tuple[Any, Any]:
+    """(hashable apply, params pytree) of a policy: params are an argument of the compiled rollout."""
+    if isinstance(policy, checkpoint.LoadedPolicy):
+        return _NetworkApply.of(policy.ppo_config), (policy.params, policy.normalizer)
+    if isinstance(policy, ConstantPolicy):
+        return _constant_apply, jnp.asarray(policy.action, jnp.float32)
+    return _CallableApply(policy), ()
+
+
+def load_checkpoint_policy(path, env: GaitEnv | None = None) -> checkpoint.LoadedPolicy:
+    """`checkpoint.load_policy`: the checkpoint's networks, normalizer and configs (pass it to `evaluate`)."""
+    return checkpoint.load_policy(path, env)
 
 
 @struct.dataclass
@@ -201,18 +208,7 @@ def _mask_invalid(tree, valid: jax.Array):
     return jax.tree.map(mask, tree)
 
 
-def pool_curves(mean: jax.Array, std: jax.Array, n: jax.Array):
-    """Device twin of `figures.pool_mean_std` over axis 0: per-env means and population SDs [B, ...] with
-    cycle counts n [B] or [B, 2] -> mean and SD of all pooled cycles; NaN where no cycle is left."""
-    n = n.reshape(n.shape + (1,) * (mean.ndim - n.ndim)).astype(mean.dtype)
-    w = jnp.where((n > 0) & jnp.isfinite(mean) & jnp.isfinite(std), n, 0.0)
-    m = jnp.where(w > 0, mean, 0.0)
-    s = jnp.where(w > 0, std, 0.0)
-    total = w.sum(axis=0)
-    pooled = (w * m).sum(axis=0) / total
-    # Two-pass form of E[x^2] - E[x]^2: no cancellation in float32 for large forces with small spread.
-    var = (w * (s**2 + (m - pooled) ** 2)).sum(axis=0) / total
-    return pooled, jnp.sqrt(var)
+_pool = functools.partial(results_lib.pool_mean_std, xp=jnp)
 
 
 def reduce_traces(
@@ -247,8 +243,8 @@ def reduce_traces(
     gm = _mask_invalid(analysis.metrics.replace(valid=valid), valid)
     n_cycles = jnp.where(valid[:, None], gm.n_cycles, 0)
     c = analysis.curves
-    ca_mean, ca_std = pool_curves(c.cycle_angles_mean, c.cycle_angles_std, n_cycles)
-    sf_mean, sf_std = pool_curves(c.stance_force_mean, c.stance_force_std, n_cycles)
+    ca_mean, ca_std = _pool(c.cycle_angles_mean, c.cycle_angles_std, n_cycles)
+    sf_mean, sf_std = _pool(c.stance_force_mean, c.stance_force_std, n_cycles)
     curves = PooledCurves(
         cycle_angles_mean=ca_mean,
         cycle_angles_std=ca_std,
@@ -261,7 +257,7 @@ def reduce_traces(
             gait, trace.exo_torque
         )
         exo_n = jnp.where(valid, exo_avg.n, 0)
-        e_mean, e_std = pool_curves(exo_avg.mean, exo_avg.std, exo_n)
+        e_mean, e_std = _pool(exo_avg.mean, exo_avg.std, exo_n)
         curves = curves.replace(exo_torque_mean=e_mean, exo_torque_std=e_std, exo_n=exo_n.sum())
     outcome = EnvOutcome(
         metrics=gm,
@@ -288,15 +284,17 @@ def _using_model(env: GaitEnv, sys_model):
 
 def make_evaluator(
     env: GaitEnv,
-    policy: Policy,
+    apply: Callable[[Any, Mapping[str, jax.Array]], jax.Array],
     n_steps: int,
     metrics_config: metrics_lib.MetricsConfig = DEFAULT_METRICS,
     record_frames: bool = False,
     batch_models: bool = True,
 ) -> Callable[..., DeviceSummary]:
-    """`run(alphas [M], keys [B]) -> DeviceSummary` (jit it), or `run(keys)` when batch_models is False
-    (the env's own model, M = 1). Env (m, b) walks `n_steps` control steps from `env.reset(keys[b])` at
-    right-leg strength alphas[m] (`env.with_strength`). record_frames adds env 0's qpos per control step."""
+    """`run(params, alphas [M], keys [B]) -> DeviceSummary` (jit it), or `run(params, keys)` when
+    batch_models is False (the env's own model, M = 1). `apply(params, obs) -> action [action_size]` is
+    the policy; its params are an argument, so one compiled program serves every checkpoint of a layout.
+    Env (m, b) walks `n_steps` control steps from `env.reset(keys[b])` at right-leg strength alphas[m]
+    (`env.with_strength`). record_frames adds env 0's qpos per control step."""
     cfg = env.config
     if cfg.n_substeps % cfg.record_every:
         raise ValueError(
@@ -305,11 +303,11 @@ def make_evaluator(
         )
     dt = cfg.record_every * cfg.sim_dt
 
-    def rollout(key):
+    def rollout(params, key):
         state = env.reset(key)
 
         def step(state, _):
-            action = jnp.asarray(policy(state.obs))
+            action = jnp.asarray(apply(params, state.obs))
             if action.shape != (env.action_size,):
                 raise ValueError(
                     f"policy returned an action of shape {action.shape}, env needs ({env.action_size},)"
@@ -322,9 +320,9 @@ def make_evaluator(
         trace = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), trace)  # [T, S, ...] -> [T * S, ...]
         return trace, nan.any(), frames
 
-    def per_model(sys_model, keys):
+    def per_model(params, sys_model, keys):
         with _using_model(env, sys_model):
-            trace, diverged, frames = jax.vmap(rollout)(keys)
+            trace, diverged, frames = jax.vmap(rollout, in_axes=(None, 0))(params, keys)
         outcome, curves = reduce_traces(
             trace,
             diverged,
@@ -337,10 +335,17 @@ def make_evaluator(
         return DeviceSummary(outcome=outcome, curves=curves, qpos=None if frames is None else frames[0])
 
     if not batch_models:
-        return lambda keys: jax.tree.map(lambda x: x[None], per_model(env.sys, keys))
 
-    def run(alphas, keys):
-        return jax.vmap(lambda a: per_model(env.with_strength(a), keys))(alphas)
+        def run_own(params, keys):
+            with env.sized_for(keys.shape[0]):
+                return jax.tree.map(lambda x: x[None], per_model(params, env.sys, keys))
+
+        return run_own
+
+    def run(params, alphas, keys):
+        # impl="warp" shares one contact buffer among all M x B envs: size it for them, not warp_max_envs.
+        with env.sized_for(alphas.shape[0] * keys.shape[0]):
+            return jax.vmap(lambda a: per_model(params, env.with_strength(a), keys))(alphas)
 
     return run
 
@@ -354,23 +359,21 @@ def clear_compiled() -> None:
     _COMPILED.clear()
 
 
-def _compile(env: GaitEnv, policy, n_steps, metrics_config, record_frames, args) -> tuple[Any, float, bool]:
+def _layout(tree) -> tuple:
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves)
+
+
+def _compile(env: GaitEnv, apply, n_steps, metrics_config, record_frames, args) -> tuple[Any, float, bool]:
     """(compiled evaluator, compile seconds, whether it came from the in-process cache).
 
-    A GaitEnv is a pure function of its config, so compiled rollouts are kept per (env config, policy,
-    settings, argument shapes): evaluating again with other seeds, or the same config from another entry
-    point, skips tracing and compiling. (The persistent XLA cache cannot do this here: a second trace in
-    one process numbers jax's private functions differently, which changes the cache key.)"""
-    batch_models = len(args) == 2
-    key = (
-        env.config,
-        policy,
-        n_steps,
-        metrics_config,
-        record_frames,
-        batch_models,
-        tuple((a.shape, str(a.dtype)) for a in args),
-    )
+    A GaitEnv is a pure function of its config, so compiled rollouts are kept per (env config, policy
+    apply, settings, argument layout): other checkpoints of the same layout, other seeds, or the same
+    config from another entry point skip tracing and compiling. (The persistent XLA cache cannot do this
+    here: a second trace in one process numbers jax's private functions differently, which changes the
+    cache key.)"""
+    batch_models = len(args) == 3
+    key = (env.config, apply, n_steps, metrics_config, record_frames, batch_models, _layout(args))
     try:
         hash(key)
     except TypeError:  # e.g. a policy object that is not hashable: compile without caching
@@ -378,7 +381,8 @@ def _compile(env: GaitEnv, policy, n_steps, metrics_config, record_frames, args)
     if key is not None and key in _COMPILED:
         return _COMPILED[key], 0.0, True
     t0 = time.perf_counter()
-    fn = make_evaluator(env, policy, n_steps, metrics_config, record_frames, batch_models=batch_models)
+    bound = apply.bind(env) if isinstance(apply, _NetworkApply) else apply
+    fn = make_evaluator(env, bound, n_steps, metrics_config, record_frames, batch_models=batch_models)
     compiled = jax.jit(fn).lower(*args).compile()
     seconds = time.perf_counter() - t0
     if key is not None:
@@ -408,7 +412,7 @@ class ConditionEvaluation:
     diverged, speed, distance and seed, each [B, ...] (NaN metrics where invalid). curves: `PooledCurves`
     as numpy. qpos: env 0's qpos [T, nq] at the control rate, or None."""
 
-    result: figures.ConditionResult
+    result: results_lib.ConditionResult
     per_env: dict[str, np.ndarray]
     curves: PooledCurves
     qpos: np.ndarray | None = None
@@ -459,7 +463,7 @@ class Evaluation:
     mj_model: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
-    def results(self) -> list[figures.ConditionResult]:
+    def results(self) -> list[results_lib.ConditionResult]:
         return [c.result for c in self.conditions]
 
     def settings(self) -> dict[str, Any]:
@@ -494,48 +498,6 @@ def _json_safe(value):
     return str(value)
 
 
-def _nan_mean_sd(x: np.ndarray, keep: np.ndarray):
-    """nanmean / population nanstd over axis 0 of the rows in keep (as `figures.summarize_condition`)."""
-    x = np.asarray(x, float)[keep]
-    if x.shape[0] == 0:
-        nan = np.full(x.shape[1:], np.nan)
-        return nan, nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(x, axis=0), np.nanstd(x, axis=0)
-
-
-def condition_result(condition: Condition, per_env: Mapping[str, np.ndarray], curves: PooledCurves):
-    """`figures.ConditionResult` from per-env values [B, ...] (`GaitMetrics` fields, valid, speed) and
-    curves already pooled over envs; the same numbers as `figures.summarize_condition` on per-env curves."""
-    valid = np.asarray(per_env["valid"], bool)
-    stats = {name: _nan_mean_sd(per_env[name], valid) for name in figures.METRIC_FIELDS}
-    n_cycles = np.where(valid[:, None], per_env["n_cycles"], 0.0)
-    peak_mean, peak_sd = figures.pool_mean_std(
-        per_env["peak_force_mean"], per_env["peak_force_std"], n_cycles
-    )
-    speed_mean, speed_sd = _nan_mean_sd(per_env["speed"], valid)
-    f = lambda x: None if x is None else np.asarray(x, float)  # noqa: E731
-    return figures.ConditionResult(
-        condition=condition,
-        n_envs=int(valid.shape[0]),
-        n_valid=int(valid.sum()),
-        metrics={k: v[0] for k, v in stats.items()},
-        metrics_sd={k: v[1] for k, v in stats.items()},
-        peak_force_mean=peak_mean,
-        peak_force_sd=peak_sd,
-        n_cycles=n_cycles.sum(axis=0),
-        cycle_angles_mean=f(curves.cycle_angles_mean),
-        cycle_angles_sd=f(curves.cycle_angles_std),
-        stance_force_mean=f(curves.stance_force_mean),
-        stance_force_sd=f(curves.stance_force_std),
-        exo_torque_mean=f(curves.exo_torque_mean),
-        exo_torque_sd=f(curves.exo_torque_std),
-        speed=float(speed_mean),
-        speed_sd=float(speed_sd),
-    )
-
-
 def merge_conditions(evals: Sequence[ConditionEvaluation]) -> ConditionEvaluation:
     """Pool evaluations of one condition (e.g. checkpoints of several training seeds): per-env values are
     concatenated, curves pooled exactly over all cycles."""
@@ -547,15 +509,15 @@ def merge_conditions(evals: Sequence[ConditionEvaluation]) -> ConditionEvaluatio
     per_env = {k: np.concatenate([e.per_env[k] for e in evals]) for k in evals[0].per_env}
     stack = lambda name: np.stack([np.asarray(getattr(e.curves, name), float) for e in evals])  # noqa: E731
     n = stack("n_cycles")
-    ca = figures.pool_mean_std(stack("cycle_angles_mean"), stack("cycle_angles_std"), n)
-    sf = figures.pool_mean_std(stack("stance_force_mean"), stack("stance_force_std"), n)
+    ca = results_lib.pool_mean_std(stack("cycle_angles_mean"), stack("cycle_angles_std"), n)
+    sf = results_lib.pool_mean_std(stack("stance_force_mean"), stack("stance_force_std"), n)
     curves = PooledCurves(ca[0], ca[1], sf[0], sf[1], n.sum(axis=0))
     if all(e.curves.exo_torque_mean is not None for e in evals):
         exo_n = stack("exo_n")
-        ex = figures.pool_mean_std(stack("exo_torque_mean"), stack("exo_torque_std"), exo_n)
+        ex = results_lib.pool_mean_std(stack("exo_torque_mean"), stack("exo_torque_std"), exo_n)
         curves = curves.replace(exo_torque_mean=ex[0], exo_torque_std=ex[1], exo_n=exo_n.sum())
     return ConditionEvaluation(
-        result=condition_result(evals[0].condition, per_env, curves),
+        result=results_lib.condition_result(evals[0].condition, per_env, curves),
         per_env=per_env,
         curves=curves,
         qpos=next((e.qpos for e in evals if e.qpos is not None), None),
@@ -574,7 +536,7 @@ def _check_alphas(alphas) -> np.ndarray:
 
 
 def evaluate(
-    policy: Policy,
+    policy: Policy | checkpoint.LoadedPolicy,
     env_config: EnvConfig | GaitEnv,
     n_envs: int,
     seconds: float,
@@ -589,8 +551,10 @@ def evaluate(
     """Deterministic rollouts of `n_envs` envs per seed (and per alpha) in one jit(vmap) call on the device.
 
     Args:
-      policy: `policy(obs_dict) -> action [action_size]`, jit-traceable.
-      env_config: the env (its config, or a built `GaitEnv`).
+      policy: a checkpoint's `checkpoint.LoadedPolicy` (its params and normalizer are arguments of the
+        compiled rollout, which every checkpoint of the same layout reuses), a `constant_policy`, or any
+        jit-traceable `policy(obs_dict) -> action [action_size]`.
+      env_config: the env (its config, or a built `GaitEnv`: pass one to build it once for many calls).
       n_envs: envs per seed and alpha; each starts at a random phase of the reference gait.
       seconds: simulated time per env (rounded to control steps).
       alphas: right-leg strengths [M] evaluated in the same call (batched model parameter); None evaluates
@@ -617,19 +581,20 @@ def evaluate(
     if not seeds:
         raise ValueError("need at least one seed")
     keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(s), n_envs) for s in seeds])
+    apply, params = _apply_and_params(policy)
     if alphas is None:
         if condition is None:
             if not isinstance(cfg.alpha, float | int):
                 raise ValueError("a per-muscle alpha needs an explicit `condition` label")
             condition = Condition(float(cfg.alpha), cfg.exo)
         conditions = [condition]
-        args = (keys,)
+        args = (params, keys)
     else:
         alpha_values = _check_alphas(alphas)
         conditions = [Condition(a, cfg.exo) for a in alpha_values]
-        args = (jnp.asarray(alpha_values, jnp.float32), keys)
+        args = (params, jnp.asarray(alpha_values, jnp.float32), keys)
 
-    compiled, compile_s, cached = _compile(env, policy, n_steps, metrics_config, record_frames, args)
+    compiled, compile_s, cached = _compile(env, apply, n_steps, metrics_config, record_frames, args)
     t0 = time.perf_counter()
     summary = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
@@ -659,9 +624,8 @@ def evaluate(
         )
         curves = jax.tree.map(lambda x, m=m: np.asarray(x[m]), summary.curves)
         qpos = None if summary.qpos is None else np.asarray(summary.qpos[m])
-        results.append(
-            ConditionEvaluation(condition_result(cond, per_env, curves), per_env, curves, qpos, source)
-        )
+        result = results_lib.condition_result(cond, per_env, curves)
+        results.append(ConditionEvaluation(result, per_env, curves, qpos, source))
     return Evaluation(
         conditions=tuple(results),
         timing=timing,
@@ -698,7 +662,7 @@ def write_results(
     """Write an evaluation folder; returns {name: path} of what was written.
 
     results.json (settings, timing and every condition's metrics: mean and SD over envs and seeds, falls,
-    speed; strict JSON, NaN as null), conditions.json (`figures.load_results` format), per_env.npz, Table 1
+    speed; strict JSON, NaN as null), conditions.json (`results.load_results` format), per_env.npz, Table 1
     (table1.md, table1.csv with the paper's values), fig2_joint_angles.png and fig3_stance_force.png (the
     unassisted conditions), fig4_exo_comparison.png (alpha 0.5 with and without exo, if both present),
     fig5_exo_torque*.png (each exo condition), alpha_sweep.png (if sweep) and videos (if video and frames
@@ -721,11 +685,11 @@ def write_results(
     doc = {"evaluations": [ev.settings() for ev in evaluations], "conditions": [c.summary() for c in merged]}
     written["results.json"] = out / "results.json"
     written["results.json"].write_text(json.dumps(doc, indent=1, allow_nan=False))
-    written["conditions.json"] = figures.save_results(results, out / "conditions.json")
+    written["conditions.json"] = results_lib.save_results(results, out / "conditions.json")
     arrays = {f"{c.condition.label}/{k}": np.asarray(v) for c in merged for k, v in c.per_env.items()}
     written["per_env.npz"] = out / "per_env.npz"
     np.savez_compressed(written["per_env.npz"], **arrays)
-    written["table1.md"], written["table1.csv"] = figures.write_table1(results, out)
+    written["table1.md"], written["table1.csv"] = results_lib.write_table1(results, out)
 
     with warnings.catch_warnings():
         # Conditions with no valid env plot as empty (all-NaN) curves.
@@ -766,8 +730,9 @@ def write_results(
     return written
 
 
-def _sources(args, parser) -> list[tuple[Policy | str, EnvConfig, Condition | None, str]]:
-    """(policy or built-in name, env config, condition or None, source label) per evaluation."""
+def _sources(args, parser) -> list[tuple[Any, EnvConfig, Condition | None, str]]:
+    """(loaded checkpoint or built-in policy name, env config, condition or None, source label) per
+    evaluation; checkpoints are only read here (no env is built)."""
     labels = [Condition.parse(c) for c in args.condition] if args.condition else None  # checked by _cli
     if args.policy:
         labels = labels or [Condition(1.0)]
@@ -776,13 +741,14 @@ def _sources(args, parser) -> list[tuple[Policy | str, EnvConfig, Condition | No
     out = []
     for i, path in enumerate(args.checkpoint):
         try:
-            loaded = load_checkpoint_policy(path)
+            networks = checkpoint.restore_networks(path)
         except Exception as err:  # noqa: BLE001 - any loader failure is a bad checkpoint argument
             parser.error(f"--checkpoint {path}: cannot load it ({type(err).__name__}: {err})")
+        env_config = networks.run_config.env
         label = labels[i] if labels else None
-        if label is not None and label.exo != loaded.env_config.exo:
-            parser.error(f"--condition {label.label}: {path} was trained with exo={loaded.env_config.exo}")
-        out.append((loaded.policy, loaded.env_config, label, str(path)))
+        if label is not None and label.exo != env_config.exo:
+            parser.error(f"--condition {label.label}: {path} was trained with exo={env_config.exo}")
+        out.append((networks, env_config, label, str(path)))
     return out
 
 
@@ -798,13 +764,18 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas
     metrics_config = metrics_lib.MetricsConfig(steady_state_start=args.steady_state)
     _cli.enable_compilation_cache()
 
-    evaluations = []
+    evaluations, envs = [], {}
     for policy, env_config, label, source in sources:
         if args.impl:
             env_config = dataclasses.replace(env_config, impl=args.impl)
-        env = GaitEnv(env_config)
+        env = envs.get(env_config) or envs.setdefault(env_config, GaitEnv(env_config))
         if isinstance(policy, str):
             policy = POLICIES[policy](env)
+        else:
+            try:
+                policy = checkpoint.policy_from_networks(policy, env)
+            except checkpoint.CheckpointError as err:
+                parser.error(f"--checkpoint {source}: {err}")
         run_alphas, condition = alphas, label
         if alphas is None and label is not None and label.alpha != env_config.alpha:
             run_alphas = [label.alpha]  # evaluate the checkpoint at the label's strength
@@ -846,11 +817,9 @@ __all__ = [
     "EnvOutcome",
     "EvalTiming",
     "Evaluation",
-    "LoadedPolicy",
     "Policy",
     "PooledCurves",
     "clear_compiled",
-    "condition_result",
     "constant_policy",
     "evaluate",
     "load_checkpoint_policy",
@@ -859,7 +828,6 @@ __all__ = [
     "merge_conditions",
     "parse_sweep",
     "passive_policy",
-    "pool_curves",
     "reduce_traces",
     "write_results",
     "zero_policy",

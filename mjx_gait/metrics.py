@@ -24,7 +24,7 @@ Definitions (paper) and the choices made where the paper is silent:
   averaged over cycles. `corr` is the Pearson r between the cycle-averaged left and right stance curves.
 - Peak force is the per-cycle maximum of the sampled contact force (N) during stance; mean and SD over
   cycles. Every SD here is the population SD (ddof=0), so per-env results can be pooled exactly
-  (`figures.pool_mean_std`) and a single cycle gives SD 0.
+  (`results.pool_mean_std`) and a single cycle gives SD 0.
 - `valid` requires finite inputs, dt > 0, body weight > 0 and at least `min_cycles` counted cycles per
   leg. When not valid every float field is NaN; `n_cycles` is the count found (0 for non-finite input).
   A valid trace can still have NaN in fields that are undefined for it, e.g. `corr` and `rom_si` of a

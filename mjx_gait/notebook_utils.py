@@ -527,28 +527,28 @@ def evaluate_study(
         log(f"{cond.label}: evaluating {runs[cond]}")
         config = dataclasses.replace(loaded.env_config, alpha=cond.alpha, exo=cond.exo)
         ev = evaluate_lib.evaluate(
-            loaded.policy,
+            loaded,
             config,
             size.eval_envs,
             size.eval_seconds,
             condition=cond,
-            source=loaded.source,
+            source=str(runs[cond]),
             **kw,
         )
         _log_timing(ev, log)
         evaluations.append(ev)
-        sources[cond] = loaded.source
+        sources[cond] = str(runs[cond])
     baseline = runs.get(Condition(1.0))
     if baseline is not None:
         loaded = evaluate_lib.load_checkpoint_policy(baseline)
         log(f"sweep: evaluating {baseline} at alpha {list(size.sweep)}")
         ev = evaluate_lib.evaluate(
-            loaded.policy,
+            loaded,
             loaded.env_config,
             size.eval_envs,
             size.eval_seconds,
             alphas=size.sweep,
-            source=loaded.source,
+            source=str(baseline),
             **kw,
         )
         _log_timing(ev, log)

@@ -4,7 +4,7 @@ The gait env's rollout compiles in one to several minutes on CPU, so one module-
 2 strengths, 1 s, zero policy) serves every test; the other evaluations (another seed, the CLI smoke test)
 repeat exactly its shapes and settings, so they reuse its compiled rollout (`evaluate`'s in-process cache).
 The zero policy falls within a second, which exercises the fall bookkeeping; the valid-gait path of the
-reduction is checked on synthetic traces against `figures.summarize_condition`.
+reduction is checked on synthetic traces against `results.summarize_condition`.
 """
 
 import csv
@@ -12,16 +12,16 @@ import dataclasses
 import functools
 import json
 import logging
-import sys
 import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.training.acme import running_statistics
 
+from mjx_gait import checkpoint, metrics, ppo, render, results
 from mjx_gait import evaluate as ev
-from mjx_gait import figures, metrics, render
 from mjx_gait.env import EnvConfig, GaitEnv, Trace
 from mjx_gait.paper import Condition
 
@@ -153,19 +153,19 @@ def test_reduce_traces_matches_summarize_condition_and_hand_values(synthetic):
         f.name: np.asarray(getattr(outcome.metrics, f.name)) for f in dataclasses.fields(outcome.metrics)
     }
     per_env.update(speed=outcome.speed)
-    got = ev.condition_result(Condition(0.5, exo=True), per_env, curves)
+    got = results.condition_result(Condition(0.5, exo=True), per_env, curves)
 
-    # Reference: per-env analysis on the host side of the pipeline, pooled by figures.summarize_condition.
+    # Reference: per-env analysis on the host side of the pipeline, pooled by results.summarize_condition.
     gait = metrics.GaitTrace.create(trace.contact, trace.angles, jnp.full(3, dt), jnp.full(3, bw))
     analysis = jax.vmap(lambda g: metrics.analyze_gait(g, cfg))(gait)
     exo = jax.vmap(lambda g, s: metrics.cycle_average(g, s, cfg, leg=1))(gait, trace.exo_torque)
     fell = np.array([False, False, True])
     ref_metrics = analysis.metrics.replace(valid=np.asarray(analysis.metrics.valid) & ~fell)
-    want = figures.summarize_condition(
+    want = results.summarize_condition(
         Condition(0.5, exo=True), ref_metrics, analysis.curves, exo, outcome.speed
     )
     assert got.n_valid == want.n_valid == 2 and got.n_envs == 3
-    for name in figures.METRIC_FIELDS:
+    for name in results.METRIC_FIELDS:
         np.testing.assert_allclose(got.metrics[name], want.metrics[name], rtol=1e-5, atol=1e-6, err_msg=name)
         np.testing.assert_allclose(
             got.metrics_sd[name], want.metrics_sd[name], rtol=1e-4, atol=1e-5, err_msg=name
@@ -207,16 +207,6 @@ def test_diverged_envs_are_invalid(synthetic):
     assert curves.exo_n == outcome.metrics.n_cycles[1, 1]
 
 
-def test_pool_curves_matches_host_pooling():
-    rng = np.random.default_rng(0)
-    mean, std = rng.normal(size=(4, 2, 5)), rng.uniform(0.1, 1.0, size=(4, 2, 5))
-    n = np.array([[3, 0], [5, 2], [0, 0], [1, 4]])
-    got = ev.pool_curves(jnp.asarray(mean), jnp.asarray(std), jnp.asarray(n))
-    want = figures.pool_mean_std(mean, std, n)
-    np.testing.assert_allclose(got[0], want[0], rtol=1e-5)
-    np.testing.assert_allclose(got[1], want[1], rtol=1e-4)
-
-
 def _with_exo_copy(evaluation):
     """The fixture plus its alpha 0.5 condition relabeled as an exo one (NaN torque: everyone fell), so the
     Fig. 4/5 writers run without compiling the exo env."""
@@ -254,7 +244,7 @@ def test_write_results_folder(evaluation, tmp_path):
     assert first["fall_rate"] == 1.0 and first["n_envs"] == N_ENVS and first["n_valid"] == 0
     assert first["metrics"]["rom_si"] == [None, None, None] and "metrics_sd" in first
     assert doc["evaluations"][0]["timing"]["env_seconds"] == pytest.approx(4.0)
-    assert [r.condition.label for r in figures.load_results(tmp_path / "conditions.json")] == labels
+    assert [r.condition.label for r in results.load_results(tmp_path / "conditions.json")] == labels
     per_env = np.load(tmp_path / "per_env.npz")
     assert per_env["alpha=1.00/fell"].tolist() == [True, True]
 
@@ -329,31 +319,28 @@ def test_cli_bad_input_exits_2(args, message, tmp_path, capsys):
     assert not any(tmp_path.iterdir())
 
 
-def test_checkpoint_adapter(monkeypatch, tmp_path):
-    try:  # the real loader's return type (imported before the fake module below replaces it)
-        from mjx_gait.checkpoint import LoadedPolicy
-    except ImportError:
-        LoadedPolicy = None
-    config = EnvConfig(alpha=0.75)
-    policy = ev.constant_policy(np.zeros(26))
-    fake = types.ModuleType("mjx_gait.checkpoint")
-    fake.load_policy = lambda path: (policy, config)
-    monkeypatch.setitem(sys.modules, "mjx_gait.checkpoint", fake)
-    loaded = ev.load_checkpoint_policy(tmp_path / "a")
-    assert loaded.policy is policy and loaded.env_config == config
-    fake.load_policy = lambda path: types.SimpleNamespace(
-        policy=policy, config=types.SimpleNamespace(env=config)
-    )
-    assert ev.load_checkpoint_policy(tmp_path / "b").env_config == config
-    if LoadedPolicy is not None:
-        fake.load_policy = lambda path: LoadedPolicy(policy, {}, None, config, None)
-        assert ev.load_checkpoint_policy(tmp_path / "real").policy is policy
-    fake.load_policy = lambda path: policy
-    with pytest.raises(RuntimeError, match="EnvConfig"):
-        ev.load_checkpoint_policy(tmp_path / "c")
-    monkeypatch.setitem(sys.modules, "mjx_gait.checkpoint", None)
-    with pytest.raises(RuntimeError, match="mjx_gait.checkpoint"):
-        ev.load_checkpoint_policy(tmp_path / "d")
+def _network_policy(env, seed, config):
+    """A checkpoint-like policy: fresh PPO networks (init seed) and a normalizer of unit statistics."""
+    nets = ppo.make_networks(env, config)
+    params = nets.init(jax.random.PRNGKey(seed))
+    obs_sizes = {k: v[0] for k, v in env.observation_size.items()}
+    normalizer = running_statistics.init_state({k: jnp.zeros((n,)) for k, n in obs_sizes.items()})
+    return checkpoint.LoadedPolicy(None, params, normalizer, env.config, config)
+
+
+def test_checkpoints_of_one_layout_share_one_compiled_rollout(env):
+    # Two "checkpoints" with other weights and other training settings: the second reuses the program.
+    first = _network_policy(env, 0, ppo.PPOConfig())
+    second = _network_policy(env, 1, ppo.PPOConfig(learning_rate=1e-3, num_envs=8))
+    kw = dict(alphas=[1.0], metrics_config=FAST_METRICS, record_frames=True)
+    a = ev.evaluate(first, env, N_ENVS, 0.2, **kw)
+    b = ev.evaluate(second, env, N_ENVS, 0.2, **kw)
+    assert not a.timing.compile_cached and b.timing.compile_cached and b.timing.compile_s == 0.0
+    # The weights are arguments, not constants: other weights give another motion.
+    assert np.abs(a.conditions[0].qpos - b.conditions[0].qpos).max() > 1e-4
+    # Same weights again: the same program gives the same motion.
+    again = ev.evaluate(first, env, N_ENVS, 0.2, **kw)
+    np.testing.assert_array_equal(again.conditions[0].qpos, a.conditions[0].qpos)
 
 
 def test_builtin_policies(env):
