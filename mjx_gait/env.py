@@ -1,8 +1,8 @@
 """The gait imitation environment: one MJX musculoskeletal model, brax `Env` API, paper eqs. 3-4 reward.
 
-Written for one environment; batch it with `wrap_for_training` below (brax's Vmap -> Episode ->
-AutoReset wrappers, made safe for impl="warp", whose contact buffer is one for all envs; it also
-batches weakness levels as model parameters). Design after
+Written for one environment; batch it with `mjx_gait.wrappers.wrap_for_training` (re-exported here:
+brax's Vmap -> Episode -> AutoReset wrappers, made safe for impl="warp", whose contact buffer is one for
+all envs; it also batches weakness levels as model parameters). Design after
 MuJoCo Playground's locomotion envs (ids looked up once, reward terms as pure functions, every term
 logged) and the paper's MyoAssist set-up (30 Hz control, 1200 Hz physics, reference-state init).
 
@@ -33,13 +33,22 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from brax.envs.base import Env, State
-from brax.envs.wrappers import training as brax_training
 from flax import struct
 from mujoco import mjx
 
 from mjx_gait import model as model_lib
 from mjx_gait import reference as reference_lib
 from mjx_gait import reward as reward_lib
+
+# Re-exported: tests, benchmarks and notebooks reach the wrappers through the env module.
+from mjx_gait.wrappers import (  # noqa: F401
+    AutoResetWrapper,
+    DomainRandomizationVmapWrapper,
+    VmapWrapper,
+    map_per_env,
+    where_done,
+    wrap_for_training,
+)
 
 log = logging.getLogger(__name__)
 
@@ -515,85 +524,3 @@ def constraint_rows_bound(m: mujoco.MjModel, max_contacts: int) -> int:
     condim = int(max(m.geom_condim.max(initial=1), m.pair_dim.max(initial=1)))
     per_contact = condim if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else max(1, 2 * (condim - 1))
     return rows + max_contacts * per_contact
-
-
-def _shared_leaf(path) -> bool:
-    """Whether an MJX-Warp Data leaf is one buffer for all envs (the contact arrays), not one per env."""
-    from mujoco.mjx._src.types import tree_path_to_attr_str
-    from mujoco.mjx.warp import types as mjxw_types
-
-    return not mjxw_types._BATCH_DIM["Data"].get(tree_path_to_attr_str(path), True)
-
-
-def _map_data_aware(fn, *trees):
-    """`jax.tree.map(fn, *trees)`, except that leaves of an MJX-Warp `mjx.Data` shared by all envs (its
-    contact buffers) pass through from the last tree unchanged."""
-    def visit(*nodes):
-        if not isinstance(nodes[-1], mjx.Data):
-            return fn(*nodes)
-        warp = nodes[-1].impl == mjx.Impl.WARP
-        return jax.tree_util.tree_map_with_path(
-            lambda path, *x: x[-1] if warp and _shared_leaf(path) else fn(*x), *nodes)
-
-    return jax.tree.map(visit, *trees, is_leaf=lambda x: isinstance(x, mjx.Data))
-
-
-def where_done(done: jax.Array, x, y):
-    """Per env of a batch `[B, ...]`: x where done, else y (brax's auto-reset rule: leaves without the
-    batch axis keep y). MJX-Warp's shared contact buffers keep y, as `mjx.Data.where` does in a vmap."""
-    def pick(a, b):
-        if done.ndim and (b.ndim == 0 or b.shape[0] != done.shape[0]):
-            return b
-        return jnp.where(jnp.reshape(done, done.shape + (1,) * (b.ndim - done.ndim)), a, b)
-
-    return _map_data_aware(pick, x, y)
-
-
-def map_per_env(fn, tree):
-    """`jax.tree.map(fn, tree)` over the per-env leaves of a batched tree (e.g. to tile or index envs);
-    MJX-Warp's shared contact buffers are left as they are."""
-    return _map_data_aware(fn, tree)
-
-
-def _sized_reset(wrapper, rng: jax.Array, reset):
-    gait = wrapper.env.unwrapped if isinstance(wrapper.env.unwrapped, GaitEnv) else None
-    num_envs = getattr(wrapper, "batch_size", None) or rng.shape[0]  # VmapWrapper(batch_size) splits one key
-    with gait.sized_for(num_envs) if gait else contextlib.nullcontext():
-        return reset(rng)
-
-
-class VmapWrapper(brax_training.VmapWrapper):
-    """brax's VmapWrapper; a GaitEnv's impl="warp" buffers are sized for the batch being reset."""
-
-    def reset(self, rng: jax.Array) -> State:
-        return _sized_reset(self, rng, super().reset)
-
-
-class DomainRandomizationVmapWrapper(brax_training.DomainRandomizationVmapWrapper):
-    """brax's DomainRandomizationVmapWrapper; impl="warp" buffers sized as in `VmapWrapper`."""
-
-    def reset(self, rng: jax.Array) -> State:
-        return _sized_reset(self, rng, super().reset)
-
-
-class AutoResetWrapper(brax_training.AutoResetWrapper):
-    """brax's AutoResetWrapper, merging with `where_done` so that it also serves impl="warp"."""
-
-    def step(self, state: State, action: jax.Array) -> State:
-        if "steps" in state.info:
-            steps = state.info["steps"]
-            state.info.update(steps=jnp.where(state.done, jnp.zeros_like(steps), steps))
-        state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
-        pipeline_state = where_done(state.done, state.info["first_pipeline_state"], state.pipeline_state)
-        obs = where_done(state.done, state.info["first_obs"], state.obs)
-        return state.replace(pipeline_state=pipeline_state, obs=obs)
-
-
-def wrap_for_training(env: GaitEnv, episode_length: int | None = None, alphas=None):
-    """brax's Vmap (or per-env strength) -> Episode -> AutoReset wrappers (the warp-safe AutoReset)."""
-    if alphas is None:
-        wrapped = VmapWrapper(env)
-    else:
-        wrapped = DomainRandomizationVmapWrapper(env, env.strength_randomization(alphas))
-    wrapped = brax_training.EpisodeWrapper(wrapped, episode_length or env.config.episode_length, 1)
-    return AutoResetWrapper(wrapped)

@@ -16,7 +16,7 @@ Choices, and where they differ from SB3 / MyoAssist:
   freshly added exo actor on the same step-size budget as the rest. Adam's state is rebuilt at init,
   also when networks are transferred.
 - Truncated episodes are bootstrapped with V(pre-reset observation) (SB3's `terminal_observation`);
-  `FinalObservationWrapper` keeps that observation, which brax's `AutoResetWrapper` overwrites.
+  `wrappers.FinalObservationWrapper` keeps that observation, which brax's `AutoResetWrapper` overwrites.
 - Observations are normalized with brax's running statistics (mean/std per obs key, clipped to
   +-`obs_clip`). A rollout is collected and then trained on with the statistics from before it, so the
   first PPO ratio is exactly 1; the statistics are updated from the rollout's raw observations after.
@@ -35,13 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from brax.envs.base import Env, State, Wrapper
-from brax.envs.wrappers import training as brax_training
+from brax.envs.base import Env, State
 from brax.training.acme import running_statistics
 from brax.training.types import UInt64
 
 from mjx_gait import losses, networks
-from mjx_gait.env import AutoResetWrapper, DomainRandomizationVmapWrapper, VmapWrapper
+from mjx_gait.wrappers import wrap_for_training
 
 Metrics = dict[str, jax.Array]
 
@@ -274,38 +273,6 @@ class TrainState:
     rng: jax.Array
     iteration: jax.Array  # int32, completed update_fn calls
     env_steps: UInt64  # env steps taken so far (all devices)
-
-
-class FinalObservationWrapper(Wrapper):
-    """Keeps each step's observation in `info["final_obs"]` before AutoResetWrapper replaces it.
-
-    Sits between EpisodeWrapper and AutoResetWrapper, so where `done` it holds the observation the
-    episode ended on: the state a truncated episode's return is bootstrapped from.
-    """
-
-    def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
-        return state.replace(info={**state.info, "final_obs": state.obs})
-
-    def step(self, state: State, action: jax.Array) -> State:
-        state = self.env.step(state, action)
-        return state.replace(info={**state.info, "final_obs": state.obs})
-
-
-def wrap_for_training(
-    env: Env,
-    episode_length: int,
-    action_repeat: int = 1,
-    randomization_fn: Callable | None = None,
-) -> Wrapper:
-    """brax's `training.wrap` (Vmap -> Episode -> AutoReset) with FinalObservationWrapper before AutoReset."""
-    if randomization_fn is None:
-        env = VmapWrapper(env)
-    else:
-        env = DomainRandomizationVmapWrapper(env, randomization_fn)
-    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
-    env = FinalObservationWrapper(env)
-    return AutoResetWrapper(env)
 
 
 def agent_layout(env: Env) -> dict[str, np.ndarray]:
