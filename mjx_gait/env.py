@@ -213,9 +213,8 @@ class GaitEnv(Env):
         self.reference = ref
         self._ref_qadr = np.array([m.jnt_qposadr[jid(n)] for n in ref.joint_names])
         self._ref_dadr = np.array([m.jnt_dofadr[jid(n)] for n in ref.joint_names])
-        metric_joints = [f"{j}_{s}" for s in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle")]
-        self._metric_dadr = np.array([m.jnt_dofadr[jid(n)] for n in metric_joints])
-        self._metric_qadr = np.array([m.jnt_qposadr[jid(n)] for n in metric_joints])
+        self._metric_dadr = np.array([m.jnt_dofadr[jid(n)] for n in model_lib.METRIC_JOINTS])
+        self._metric_qadr = np.array([m.jnt_qposadr[jid(n)] for n in model_lib.METRIC_JOINTS])
         self._rho = float(ref.speed_scale(config.target_speed))
         self._period = float(ref.period)
         self._table = reference_lib.make_reference_table(m, ref, num_phases=200)
@@ -367,7 +366,7 @@ class GaitEnv(Env):
 
     def _pelvis_euler(self, data) -> jax.Array:
         """Pelvis (roll, pitch, yaw) in the reference convention R = Rz(yaw) Ry(pitch) Rx(roll)."""
-        q = _quat_mul(data.qpos[3:7], jnp.asarray(self._facing_inv, data.qpos.dtype))
+        q = reference_lib.quat_mul(data.qpos[3:7], jnp.asarray(self._facing_inv, data.qpos.dtype))
         w, x, y, z = q[0], q[1], q[2], q[3]
         roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
@@ -480,17 +479,6 @@ class GaitEnv(Env):
             return sys_v, in_axes
 
         return randomize
-
-
-def _quat_mul(a, b):
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return jnp.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
 
 
 def _quat_conj(q) -> np.ndarray:

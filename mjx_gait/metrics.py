@@ -39,9 +39,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-LEGS = ("left", "right")
-JOINTS = ("hip", "knee", "ankle")
-
 
 @struct.dataclass
 class GaitTrace:
@@ -471,8 +468,6 @@ def cycle_average(
 
 
 __all__ = [
-    "JOINTS",
-    "LEGS",
     "GaitAnalysis",
     "GaitCurves",
     "GaitEvents",

@@ -58,6 +58,10 @@ LEG_JOINTS = (
     "ankle_angle_l",
     "mtp_angle_l",
 )
+# The joints the reference gait tracks (imitation reward, `reference.ReferenceGait.qpos` order): no toes.
+TRACKED_JOINTS = tuple(j for j in LEG_JOINTS if not j.startswith("mtp_"))
+# Joints of the gait metrics and Figs. 2 and 4 (`paper.LEGS` x `paper.JOINTS`): left leg, then right.
+METRIC_JOINTS = tuple(f"{j}_{side}" for side in "lr" for j in ("hip_flexion", "knee_angle", "ankle_angle"))
 
 EXO_ACTUATOR = "Exo_R"
 EXO_JOINT = "ankle_angle_r"

@@ -1,7 +1,8 @@
 """Reported results of Yuan, Androwis & Zhou (Table 1, walking speeds of Sec. III-A) and condition names.
 
-Host constants only (no JAX). Joint tuples follow `mjx_gait.metrics.JOINTS` (hip, knee, ankle); leg tuples
-follow `mjx_gait.metrics.LEGS` (left, right). SI values are in % as printed; ours are fractions.
+Host constants only (no JAX). `LEGS` (left, right) and `JOINTS` (hip, knee, ankle) order every leg and
+joint axis of the metrics, records and figures (`mjx_gait.metrics` uses them). SI values are in % as
+printed; ours are fractions.
 """
 
 from __future__ import annotations

@@ -46,21 +46,11 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from mjx_gait import model as model_lib
 from mjx_gait import strides as strides_lib
 from mjx_gait._assets import asset_path
 
-REFERENCE_JOINTS: tuple[str, ...] = (
-    "hip_flexion_r",
-    "hip_adduction_r",
-    "hip_rotation_r",
-    "knee_angle_r",
-    "ankle_angle_r",
-    "hip_flexion_l",
-    "hip_adduction_l",
-    "hip_rotation_l",
-    "knee_angle_l",
-    "ankle_angle_l",
-)
+REFERENCE_JOINTS: tuple[str, ...] = model_lib.TRACKED_JOINTS
 """Tracked joints, in the order of `ReferenceGait.qpos`."""
 
 PELVIS_CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "forward_velocity")

@@ -10,24 +10,12 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from mjx_gait import model as model_lib
+
 # Tracked coordinates of r_qpos: the leg joints and the pelvis tilt/list (radians).
-QPOS_TERMS = (
-    "hip_flexion_r",
-    "hip_adduction_r",
-    "hip_rotation_r",
-    "knee_angle_r",
-    "ankle_angle_r",
-    "hip_flexion_l",
-    "hip_adduction_l",
-    "hip_rotation_l",
-    "knee_angle_l",
-    "ankle_angle_l",
-    "pelvis_list",
-    "pelvis_tilt",
-)
+QPOS_TERMS = model_lib.TRACKED_JOINTS + ("pelvis_list", "pelvis_tilt")
 # Tracked velocities of r_qvel: the same leg joints (rad/s) and the pelvis forward speed (m/s).
 QVEL_TERMS = QPOS_TERMS[:10] + ("pelvis_tx",)
-END_EFFECTORS = ("calcn_l", "toes_l", "calcn_r", "toes_r")
 
 
 @dataclasses.dataclass(frozen=True)

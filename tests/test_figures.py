@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from test_results import fake_result
 
-from mjx_gait import figures, metrics, paper
+from mjx_gait import figures, paper
 from mjx_gait.paper import Condition
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -17,7 +17,6 @@ def test_conditions_and_paper_constants():
     assert c.label == "alpha=0.50+exo" and Condition.parse(c.label) == c
     assert Condition(np.float32(0.75)) == Condition(0.75)
     assert c.paper_label == "50% strength + Exo (alpha=0.5)" and c.short_label == "50%+Exo"
-    assert paper.JOINTS == metrics.JOINTS and paper.LEGS == metrics.LEGS
     assert set(paper.TABLE1) == set(paper.CONDITIONS) and len(paper.CONDITIONS) == 5
     # Spot checks against the printed Table 1 (hip, knee, ankle order).
     assert paper.TABLE1[Condition(0.25)].si_pct == (7.1, 29.6, -47.1)
