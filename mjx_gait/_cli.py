@@ -310,6 +310,14 @@ def evaluate_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", nargs="+", metavar="PATH", help="checkpoints (mjx_gait.checkpoint)")
     src.add_argument("--policy", choices=POLICIES, help="a built-in policy instead of a checkpoint")
+    src.add_argument(
+        "--study",
+        type=Path,
+        metavar="DIR",
+        help="a study folder (python -m mjx_gait.train --study): its run per condition, the zero policy "
+        "where it has none; --condition picks the conditions (default the paper's five), --sweep runs the "
+        "alpha-1 run at those strengths into DIR/sweep of --output-dir",
+    )
     p.add_argument(
         "--condition",
         nargs="+",
@@ -366,6 +374,8 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
     for path in args.checkpoint or ():
         if not Path(path).exists():
             parser.error(f"--checkpoint {path}: no such file or directory")
+    if args.study is not None and not args.study.is_dir():
+        parser.error(f"--study {args.study}: no such directory")
     out = args.output_dir
     if out.exists() and not out.is_dir():
         parser.error(f"output directory {str(out)!r} is a file")
@@ -395,15 +405,17 @@ def remove_results(directory: Path) -> None:
         (directory / name).unlink()
 
 
-def enable_compilation_cache() -> None:
+def enable_compilation_cache() -> str:
     """Keep compiled XLA programs in $JAX_COMPILATION_CACHE_DIR (default ~/.cache/mjx_gait/jax), unless a
-    cache is set already: mjx.step compiles in about a minute on CPU, so the next run starts at once."""
+    cache is set already: mjx.step compiles in about a minute on CPU, so the next run starts at once.
+    Returns the cache folder. The one set-up for the CLIs and notebooks."""
     import jax
 
     if jax.config.jax_compilation_cache_dir is None:
         path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.expanduser("~/.cache/mjx_gait/jax")
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return jax.config.jax_compilation_cache_dir
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:

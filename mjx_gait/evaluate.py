@@ -759,9 +759,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas) -> int:
     """Evaluate arguments that `_cli.check_evaluate_args` has passed (alphas: its --sweep values)."""
-    sources = _sources(args, parser)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     metrics_config = metrics_lib.MetricsConfig(steady_state_start=args.steady_state)
+    if args.study is not None:
+        return _run_study(args, alphas, metrics_config)
+    sources = _sources(args, parser)
     _cli.enable_compilation_cache()
 
     evaluations, envs = [], {}
@@ -805,6 +807,26 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas
     if args.overwrite:
         _cli.remove_results(args.output_dir)  # now, not before: a failed evaluation keeps the old results
     written = write_results(evaluations, args.output_dir, sweep=alphas is not None, video=args.video)
+    print(f"wrote {len(written)} files to {args.output_dir}")
+    return 0
+
+
+def _run_study(args: argparse.Namespace, alphas, metrics_config) -> int:
+    from mjx_gait import study
+
+    conditions = [Condition.parse(c) for c in args.condition] if args.condition else list(paper.CONDITIONS)
+    sweep = [] if alphas is None else [float(a) for a in alphas]
+    study_dir, runs = study.find_study([args.study])
+    print(study.study_note(study_dir or args.study, runs, conditions, sweep))
+    _cli.enable_compilation_cache()
+    evaluated = study.evaluate_study(
+        runs, conditions, sweep, args.n_envs, args.seconds, metrics_config=metrics_config, seed=args.seed,
+        record_frames=args.video, impl=args.impl,
+    )  # fmt: skip
+    if args.overwrite:
+        _cli.remove_results(args.output_dir)
+    written = study.write_study(evaluated, args.output_dir, video=args.video)
+    print(study.sources_table(evaluated))
     print(f"wrote {len(written)} files to {args.output_dir}")
     return 0
 

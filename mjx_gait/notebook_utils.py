@@ -24,19 +24,18 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mjx_gait import checkpoint, paper, ppo
+from mjx_gait import _cli, paper, ppo
 from mjx_gait import evaluate as evaluate_lib
 from mjx_gait import metrics as metrics_lib
 from mjx_gait import model as model_lib
 from mjx_gait import reference as reference_lib
-from mjx_gait.env import EnvConfig, GaitEnv
 from mjx_gait.figures import LEG_COLORS, LEG_STYLES
 from mjx_gait.paper import Condition
+from mjx_gait.study import markdown_table, repo_root
 
 SIZE_VARIABLE = "MJX_GAIT_NOTEBOOK_SIZE"
 TRAIN_STEPS_VARIABLE = "MJX_GAIT_NOTEBOOK_TRAIN_STEPS"
 OUTPUT_VARIABLE = "MJX_GAIT_NOTEBOOK_OUTPUT"
-STUDY_VARIABLE = "MJX_GAIT_STUDY_DIR"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,24 +149,9 @@ def notebook_size(name: str | None = None) -> NotebookSize:
 
 
 def enable_compilation_cache() -> str:
-    """Cache XLA executables on disk (`$JAX_COMPILATION_CACHE_DIR`, else the training CLI's default
-    ~/.cache/mjx_gait/jax), so a re-run notebook, the CLI and the tests share compiled programs."""
-    import jax
-
-    if jax.config.jax_compilation_cache_dir is None:
-        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.expanduser("~/.cache/mjx_gait/jax")
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return jax.config.jax_compilation_cache_dir
-
-
-def repo_root(start: str | os.PathLike | None = None) -> Path:
-    """The mjx_gait checkout holding `start` (default: the working directory), else the working directory."""
-    here = Path(start or os.getcwd()).resolve()
-    for folder in (here, *here.parents):
-        if (folder / "pyproject.toml").is_file() and (folder / "mjx_gait").is_dir():
-            return folder
-    return here
+    """`_cli.enable_compilation_cache` (the CLIs' on-disk XLA cache, so notebooks, CLIs and re-runs share
+    compiled programs); returns the cache folder."""
+    return _cli.enable_compilation_cache()
 
 
 def output_dir(notebook: str) -> Path:
@@ -177,12 +161,6 @@ def output_dir(notebook: str) -> Path:
     path = path.expanduser().absolute() / notebook
     path.mkdir(parents=True, exist_ok=True)
     return path
-
-
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
-    lines = ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def model_facts(models: Mapping[str, mujoco.MjModel]) -> str:
@@ -447,202 +425,11 @@ def show_media(path: str | os.PathLike | None) -> None:
         display(Image(filename=str(path)))
 
 
-def study_candidates() -> list[Path]:
-    """Where `03_study` looks for study checkpoints: `$MJX_GAIT_STUDY_DIR` alone where it is set, else
-    `results/study`, `results` and `runs/study` (the training CLI's `--study` default) of the repository."""
-    given = os.environ.get(STUDY_VARIABLE)
-    if given:
-        return [Path(given).expanduser()]
-    root = repo_root()
-    return [root / "results" / "study", root / "results", root / "runs" / "study"]
-
-
-def find_study(paths: Sequence[str | os.PathLike] | None = None) -> tuple[Path | None, dict[Condition, Path]]:
-    """The first of `paths` (default `study_candidates()`) holding run directories with a checkpoint, and
-    its runs by condition (from each run's stored config: alpha and exo); (None, {}) where none does."""
-    for base in [Path(p) for p in (paths if paths is not None else study_candidates())]:
-        found = _study_runs(base)
-        if found:
-            return base, found
-    return None, {}
-
-
-def _study_runs(base: Path) -> dict[Condition, Path]:
-    found: dict[Condition, Path] = {}
-    if not base.is_dir():
-        return found
-    for run_dir in sorted(p for p in base.iterdir() if p.is_dir()):
-        if not checkpoint.is_run_dir(run_dir) or checkpoint.latest_metadata(run_dir) is None:
-            continue
-        env = (checkpoint.read_run_config(run_dir) or {}).get("env", {})
-        alpha = env.get("alpha")
-        if isinstance(alpha, int | float):  # per-muscle weakness is not one of the paper's conditions
-            found.setdefault(Condition(alpha, bool(env.get("exo"))), run_dir)
-    return found
-
-
-@dataclasses.dataclass(frozen=True)
-class StudyEvaluation:
-    """The study's conditions and the alpha sweep, evaluated.
-
-    evaluations: one per evaluation call, holding only the paper's conditions (for `write_results`);
-    sweep_evaluations: those of the sweep; sources: what policy each condition ran."""
-
-    evaluations: tuple[evaluate_lib.Evaluation, ...]
-    sweep_evaluations: tuple[evaluate_lib.Evaluation, ...]
-    sources: dict[Condition, str]
-
-    @property
-    def conditions(self) -> list[evaluate_lib.ConditionEvaluation]:
-        return [c for ev in self.evaluations for c in ev.conditions]
-
-    @property
-    def sweep(self) -> list[evaluate_lib.ConditionEvaluation]:
-        return [c for ev in self.sweep_evaluations for c in ev.conditions]
-
-    def get(self, condition: Condition) -> evaluate_lib.ConditionEvaluation | None:
-        return next((c for c in self.conditions if c.condition == condition), None)
-
-    def model(self, condition: Condition) -> mujoco.MjModel | None:
-        return next(
-            (ev.mj_model for ev in self.evaluations for c in ev.conditions if c.condition == condition), None
-        )
-
-
-def evaluate_study(
-    runs: Mapping[Condition, str | os.PathLike], size: NotebookSize, log=print
-) -> StudyEvaluation:
-    """Evaluate each of `size.conditions` with its run's checkpoint, or with the zero policy where `runs`
-    has none, and the sweep (the alpha-1 checkpoint at `size.sweep`, else the zero policy).
-
-    Each checkpoint is one evaluation call (its own compiled program); the zero policy runs every
-    unassisted strength it serves in one batched call and the exo ones in another."""
-    conditions = size.conditions
-    kw = dict(metrics_config=size.metrics_config(), record_frames=True)
-    evaluations, sweeps, sources = [], [], {}
-    for cond in conditions:
-        if cond not in runs:
-            continue
-        loaded = evaluate_lib.load_checkpoint_policy(runs[cond])
-        log(f"{cond.label}: evaluating {runs[cond]}")
-        config = dataclasses.replace(loaded.env_config, alpha=cond.alpha, exo=cond.exo)
-        ev = evaluate_lib.evaluate(
-            loaded,
-            config,
-            size.eval_envs,
-            size.eval_seconds,
-            condition=cond,
-            source=str(runs[cond]),
-            **kw,
-        )
-        _log_timing(ev, log)
-        evaluations.append(ev)
-        sources[cond] = str(runs[cond])
-    baseline = runs.get(Condition(1.0))
-    if baseline is not None:
-        loaded = evaluate_lib.load_checkpoint_policy(baseline)
-        log(f"sweep: evaluating {baseline} at alpha {list(size.sweep)}")
-        ev = evaluate_lib.evaluate(
-            loaded,
-            loaded.env_config,
-            size.eval_envs,
-            size.eval_seconds,
-            alphas=size.sweep,
-            source=str(baseline),
-            **kw,
-        )
-        _log_timing(ev, log)
-        sweeps.append(ev)
-    missing = [c for c in conditions if c not in runs]
-    for exo in (False, True):
-        wanted = [c for c in missing if c.exo == exo]
-        alphas = {c.alpha for c in wanted}
-        if not exo and baseline is None:
-            alphas |= set(size.sweep)
-        if not alphas:
-            continue
-        alphas = sorted(alphas, reverse=True)
-        env = GaitEnv(EnvConfig(exo=exo, alpha=alphas[0]))
-        what = "every muscle at excitation 0.5" + (", the exo at half torque" if exo else "")
-        log(f"zero policy ({what}): alpha {alphas}")
-        ev = evaluate_lib.evaluate(
-            evaluate_lib.zero_policy(env),
-            env,
-            size.eval_envs,
-            size.eval_seconds,
-            alphas=alphas,
-            source="policy=zero",
-            **kw,
-        )
-        _log_timing(ev, log)
-        if not exo and baseline is None:
-            sweeps.append(ev)
-        keep = tuple(c for c in ev.conditions if c.condition in wanted)
-        if keep:
-            evaluations.append(dataclasses.replace(ev, conditions=keep))
-            sources.update({c.condition: "policy=zero" for c in keep})
-    order = {c: i for i, c in enumerate(conditions)}
-    evaluations.sort(key=lambda ev: min(order[c.condition] for c in ev.conditions))
-    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources)
-
-
-def _log_timing(ev: evaluate_lib.Evaluation, log) -> None:
-    t = ev.timing
-    log(
-        f"  {t.batch} envs ({len(ev.conditions)} strengths x {ev.n_envs}) x {ev.seconds:g} s: compile "
-        f"{t.compile_s:.1f} s, run {t.run_s:.1f} s ({t.env_seconds_per_s:.2f} simulated s per s, {t.device})"
-    )
-
-
-def study_note(study_dir: Path | None, runs: Mapping[Condition, Path], size: NotebookSize) -> str:
-    """What `03_study` evaluates: the checkpoints found, and a clear note for the conditions without one."""
-    lines = [
-        f"size {size.name!r}: {size.eval_envs} envs x {size.eval_seconds:g} s per condition; conditions "
-        f"{', '.join(c.label for c in size.conditions)}; alpha sweep {list(size.sweep)}"
-    ]
-    if runs:
-        lines.append(f"study checkpoints in {study_dir}:")
-        lines += [f"  {c.label}: {runs[c]}" for c in sorted(runs)]
-    missing = [c.label for c in size.conditions if c not in runs]
-    if missing:
-        searched = ", ".join(str(p) for p in study_candidates())
-        lines += [
-            f"NOTE: no study checkpoint for {', '.join(missing)} (searched: {searched}).",
-            "      The zero policy (every muscle at excitation 0.5, the exo at half torque) stands in",
-            "      for them. It falls within a second, so their metrics and curves are empty (NaN, '-'):",
-            "      these cells then show the evaluation pipeline, not the paper's results. Train the study",
-            "      with `python -m mjx_gait.train --study --preset gpu`, then set MJX_GAIT_STUDY_DIR to it.",
-        ]
-    if Condition(1.0) not in runs:
-        lines.append("NOTE: no alpha-1 checkpoint: the alpha sweep runs the zero policy too.")
-    return "\n".join(lines)
-
-
-def sources_table(study: StudyEvaluation) -> str:
-    """Markdown: per condition, what ran and how many envs walked (stayed up with detectable cycles)."""
-    rows = []
-    for c in study.conditions:
-        r = c.result
-        rows.append(
-            (
-                c.condition.paper_label,
-                study.sources.get(c.condition, "?"),
-                f"{r.n_valid}/{r.n_envs}",
-                f"{c.fall_rate:.2f}",
-                "–" if r.speed is None or not np.isfinite(r.speed) else f"{r.speed:.2f}",
-            )
-        )
-    return markdown_table(["condition", "policy", "valid envs", "fall rate", "speed [m/s]"], rows)
-
-
 __all__ = [
     "SIZES",
     "LivePlot",
     "NotebookSize",
-    "StudyEvaluation",
     "enable_compilation_cache",
-    "evaluate_study",
-    "find_study",
     "markdown_table",
     "model_facts",
     "notebook_size",
@@ -655,8 +442,5 @@ __all__ = [
     "show",
     "show_image",
     "show_media",
-    "sources_table",
     "strength_table",
-    "study_candidates",
-    "study_note",
 ]
