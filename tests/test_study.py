@@ -1,23 +1,17 @@
 """Tests of mjx_gait.study: finding a study's runs, its note, and evaluating it from the committed baseline.
 
-results/baseline is a real run (alpha 1, no exo). Its arrays were saved on a GPU and orbax will not restore
-them on a CPU-only machine, so the end-to-end test restores fresh networks of its stored config instead;
-the rest is the study path: one env, the params as arguments of the compiled rollout, the zero policy
-for the missing condition, the files written.
+results/baseline is a real run (alpha 1, no exo), trained on a GPU; the end-to-end test evaluates its
+networks on the CPU: one env, the params as arguments of the compiled rollout, the zero policy for the
+missing condition, the files written.
 """
 
-import dataclasses
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.training.acme import running_statistics
 
-from mjx_gait import checkpoint, config, metrics, ppo, study
 from mjx_gait import evaluate as ev
-from mjx_gait.env import GaitEnv
+from mjx_gait import metrics, study
 from mjx_gait.paper import Condition
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -41,18 +35,7 @@ def test_study_note_names_the_missing_conditions():
     assert "NOTE: no study checkpoint for alpha=1.00" in note and "sweep runs" not in note
 
 
-def _fresh_networks(path):
-    """What `checkpoint.restore_networks(path)` gives, with freshly initialized weights of its config."""
-    run_config = config.run_config_from_dict(checkpoint.read_run_config(Path(path)))
-    env = GaitEnv(dataclasses.replace(run_config.env, impl="jax"))
-    params = ppo.make_networks(env, run_config.ppo).init(jax.random.PRNGKey(0))
-    sizes = {k: v[0] for k, v in env.observation_size.items()}
-    normalizer = running_statistics.init_state({k: jnp.zeros((n,)) for k, n in sizes.items()})
-    return checkpoint.NetworksCheckpoint(params, normalizer, run_config, {}, Path(path))
-
-
-def test_evaluate_study_from_the_baseline_config(tmp_path, monkeypatch):
-    monkeypatch.setattr(checkpoint, "restore_networks", _fresh_networks)
+def test_evaluate_study_from_the_baseline(tmp_path):
     runs = {Condition(1.0): RESULTS / "baseline"}
     conditions = [Condition(1.0), Condition(0.5)]
     lines = []
@@ -66,7 +49,9 @@ def test_evaluate_study_from_the_baseline_config(tmp_path, monkeypatch):
     # Alpha 1 of the sweep (another program: two strengths) walks as alpha 1 alone: same keys, same
     # params; only float32 rounding of the other batching may differ.
     alone, swept = evaluated.get(Condition(1.0)), evaluated.sweep[0]
-    np.testing.assert_allclose(swept.qpos, alone.qpos, atol=1e-3)
+    # The trained policy amplifies that rounding as the rollout goes on (2.9e-3 rad by its end here).
+    np.testing.assert_allclose(swept.qpos[:10], alone.qpos[:10], atol=1e-3)
+    np.testing.assert_allclose(swept.qpos, alone.qpos, atol=1e-2)
     assert np.abs(swept.qpos - evaluated.get(Condition(0.5)).qpos).max() > 1e-3  # zero policy differs
     assert any("evaluating" in line for line in lines) and any("compile" in line for line in lines)
     written = study.write_study(evaluated, tmp_path)
