@@ -154,10 +154,7 @@ class Checkpointer:
                 step, args=ocp.args.Composite(**{k: ocp.args.StandardRestore(v) for k, v in abstract.items()})
             )
         except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
-            raise CheckpointError(
-                f"could not restore {where!r} into this run's state (damaged, or written by another "
-                f"version of mjx_gait, MuJoCo or brax?): {type(exc).__name__}: {exc}"
-            ) from exc
+            raise _unreadable(where, exc, metadata, "into this run's state") from exc
         verify_checksums(restored, metadata, where)
         env_state = _unpack(restored["env_state"], template.env_state) if full else None
         loop = restored["loop"]
@@ -216,6 +213,17 @@ def _path_name(path) -> str:
         else:
             parts.append(str(key))
     return "/".join(parts)
+
+
+def _unreadable(where: str, exc: Exception, metadata: Mapping, what: str = "") -> CheckpointError:
+    """The error for a checkpoint orbax cannot read. One that carries checksums was written in this
+    format, so a failure to read it means a damaged (truncated or changed) file, not another version."""
+    detail = f"{type(exc).__name__}: {exc}"
+    if "checksums" in metadata:
+        return CheckpointError(f"checkpoint {where!r} is damaged (a stored file is truncated or changed; "
+                               f"restore an intact copy): {detail}")
+    return CheckpointError(f"could not restore {where!r}{' ' + what if what else ''} (damaged, or written by "
+                           f"another version of mjx_gait, MuJoCo or brax?): {detail}")
 
 
 def verify_checksums(restored: Mapping[str, Any], metadata: Mapping[str, Any], where: str) -> None:
@@ -356,6 +364,7 @@ class NetworksCheckpoint:
 def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
     """Params, normalizer and config of the checkpoint at `path` (see `resolve_checkpoint`)."""
     directory, step = resolve_checkpoint(path)
+    metadata = read_json_item(directory, step, "metadata")
     manager = _manager(directory, read_only=True)
     try:
         # Targets from the stored shapes, placed on this host's default device: without them orbax
@@ -372,10 +381,7 @@ def restore_networks(path: str | os.PathLike) -> NetworksCheckpoint:
             ),
         )
     except Exception as exc:  # orbax raises many kinds; the user needs the path and the reason
-        raise CheckpointError(
-            f"could not read checkpoint {str(directory / str(step))!r} (damaged, or written by another "
-            f"version?): {type(exc).__name__}: {exc}"
-        ) from exc
+        raise _unreadable(str(directory / str(step)), exc, metadata) from exc
     finally:
         manager.close()
     for item in ("config", "metadata"):

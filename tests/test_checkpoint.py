@@ -387,3 +387,19 @@ def test_garbled_checkpoint_metadata_is_a_clear_error(tmp_path, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "is damaged: its 'metadata'" in err and "Traceback" not in err
+
+
+def test_truncated_checkpoint_file_is_reported_as_damaged(tmp_path):
+    init_fn, state = _one_update_state()
+    saver = checkpoint.Checkpointer(tmp_path)
+    saver.save(state, config_lib.to_dict(COMPACT_RUN), {}, env_state=False)
+    step_dir = tmp_path / "checkpoints" / "1"
+    for target in (p for p in (step_dir / "params").rglob("*") if p.is_file() and p.parent.name == "d"):
+        target.write_bytes(target.read_bytes()[: target.stat().st_size // 3])
+    for restore in (lambda: saver.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(1))),
+                    lambda: checkpoint.restore_networks(tmp_path)):
+        with pytest.raises(checkpoint.CheckpointError) as error:
+            restore()
+        assert "checkpoints/1' is damaged" in str(error.value)
+        assert "another version" not in str(error.value)
+    saver.close()
