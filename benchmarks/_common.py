@@ -135,6 +135,9 @@ def environment() -> dict:
             "mjx_gait": mjx_gait.__version__,
         },
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        # XLA:CPU's intra-op pool size when set (`import mjx_gait` sets 1 on jaxlib 0.10.0-0.11.0).
+        "pjrt_nproc": os.environ.get("PJRT_NPROC"),
+        "cpu_async_dispatch": jax.config.read("jax_cpu_enable_async_dispatch"),
         # A warm persistent cache makes compile_s meaningless; record whether one was configured.
         "compilation_cache_dir": jax.config.jax_compilation_cache_dir,
     }

@@ -6,16 +6,38 @@ assistance: a reinforcement-learning based simulation study".
 
 import os as _os
 
-import jax as _jax
+import jaxlib as _jaxlib
 
 __version__ = "0.1.0"
 
-# XLA:CPU's asynchronous dispatch can wedge, every thread idle while the caller waits on a result
-# (jax-ml/jax#25861; seen here in CPU training runs and tests): run CPU computations inline instead. It
-# is read when JAX creates its CPU client, so it applies only if mjx_gait is imported before the first
-# computation. MJX_GAIT_CPU_ASYNC_DISPATCH=1 keeps JAX's default. GPUs are unaffected.
-if _os.environ.get("MJX_GAIT_CPU_ASYNC_DISPATCH", "0") != "1":
-    _jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+def _single_thread_lapack_pool() -> None:
+    """Work around a deadlock of jaxlib 0.10.0-0.11.0 on the CPU (its LAPACK kernels, not MJX or XLA).
+
+    Those jaxlibs split a batched LAPACK call (MJX's Cholesky factorizations and triangular solves, in
+    every `mjx.step`) into chunks on XLA:CPU's intra-op thread pool, then block the pool thread that made
+    the call until the chunks are done. When every pool thread is so blocked (independent calls run in
+    parallel: on 2 cores, 2 of them), no thread is left to run a chunk and the process sleeps for good.
+    With a pool of one thread jaxlib runs the batch inline; jaxlib 0.11.1 does so in every case. Read
+    when JAX creates its CPU client, so it applies only if mjx_gait is imported before the first
+    computation. Skipped where the user sizes the pool (PJRT_NPROC, NPROC) and on hosts with an
+    accelerator plugin, whose client the variable would also size.
+    """
+    version = tuple(int(p) for p in _jaxlib.__version__.split(".")[:3] if p.isdigit())
+    if not (0, 10, 0) <= version < (0, 11, 1) or {"PJRT_NPROC", "NPROC"} & set(_os.environ):
+        return
+    platforms = _os.environ.get("JAX_PLATFORMS", "")
+    if platforms:
+        cpu_only = set(platforms.lower().split(",")) <= {"cpu"}
+    else:
+        from importlib import metadata, util
+
+        cpu_only = not (util.find_spec("jax_plugins") or metadata.entry_points(group="jax_plugins"))
+    if cpu_only:
+        _os.environ["PJRT_NPROC"] = "1"
+
+
+_single_thread_lapack_pool()
 
 
 def build_model(*, exo: bool = False, alpha=1.0, **options):

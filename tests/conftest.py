@@ -5,7 +5,7 @@ import os
 import jax
 import pytest
 
-import mjx_gait  # noqa: F401  (before any computation: turns off XLA:CPU async dispatch, see its __init__)
+import mjx_gait  # noqa: F401  (before any computation: sizes XLA:CPU's thread pool, see its __init__)
 
 # Reuse XLA executables across test files, notebooks and CI runs (mjx.step compiles in ~30 s on CPU).
 jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", ".jax_cache"))
