@@ -26,7 +26,7 @@ HEAVY = ("jax", "jaxlib", "brax", "flax", "mujoco", "mujoco.mjx", "optax", "orba
 
 
 def _python(args, cwd, extra_env=None, timeout=300) -> tuple[subprocess.CompletedProcess, float]:
-    env = {k: v for k, v in os.environ.items() if k != "MJX_GAIT_CPU_ASYNC_DISPATCH"}
+    env = dict(os.environ)
     env.update({"PYTHONPATH": str(ROOT), **(extra_env or {})})
     t0 = time.perf_counter()
     proc = subprocess.run(
@@ -82,18 +82,24 @@ def test_import_mjx_gait_is_light_and_keeps_its_api(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "imports, env, expected",
+    "env, expected",
     [
-        ("import mjx_gait, jax", {}, "False"),  # set when jax is imported later
-        ("import jax, mjx_gait", {}, "False"),  # set at once when jax came first
-        ("import mjx_gait.env", {}, "False"),
-        ("import mjx_gait, jax", {"MJX_GAIT_CPU_ASYNC_DISPATCH": "1"}, "True"),
+        ({}, "1"),  # jaxlib 0.10.x here: one pool thread (issue 18)
+        ({"PJRT_NPROC": "3"}, "3"),  # the user's choice is kept
+        ({"JAX_PLATFORMS": "cuda"}, "None"),  # an accelerator client: not sized
     ],
 )
-def test_cpu_async_dispatch_is_off_wherever_jax_is_imported(imports, env, expected, tmp_path):
-    script = f"{imports}\nfrom jax._src import xla_bridge\nprint(xla_bridge._CPU_ENABLE_ASYNC_DISPATCH.value)"
-    proc, _ = _python(["-c", script], tmp_path, env)
-    assert proc.stdout.strip() == expected, proc.stderr
+def test_import_sizes_the_cpu_pool_on_the_deadlocking_jaxlibs(env, expected, tmp_path):
+    import importlib.metadata
+
+    version = tuple(int(p) for p in importlib.metadata.version("jaxlib").split(".")[:3])
+    if not (0, 10, 0) <= version < (0, 11, 1):
+        expected = env.get("PJRT_NPROC", "None")
+    script = "import os, sys, mjx_gait\nprint(os.environ.get('PJRT_NPROC'), 'jaxlib' in sys.modules)"
+    base = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC", "JAX_PLATFORMS")}
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env={**base, "PYTHONPATH": str(ROOT), **env}, timeout=120)
+    assert proc.stdout.split() == [expected, "False"], proc.stderr
 
 
 _BUILD = """

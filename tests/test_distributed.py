@@ -74,7 +74,7 @@ _SCRIPT = textwrap.dedent(
             # Checkpoint round trip: save, restore onto one device, shard again, and continue from it.
             with tempfile.TemporaryDirectory() as run_dir:
                 checkpointer = checkpoint.Checkpointer(run_dir)
-                checkpointer.save(state, {}, {})
+                checkpointer.save(state, {}, {}, env_state=True)  # exact: a full checkpoint
                 restored = checkpointer.restore(jax.eval_shape(init_fn, jax.random.PRNGKey(int(seed))))
                 checkpointer.close()
             resumed = distributed.shard_state(restored, distributed.make_mesh())

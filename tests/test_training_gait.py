@@ -42,9 +42,10 @@ RUN = RunConfig(
     ppo=GAIT_PPO,
     checkpoint_every=RESUME_FROM,
     keep_checkpoints=5,
+    checkpoint_env_state=True,  # the exact-resume test below needs the env state
 )
-# XLA:CPU's thread pool has been seen to wedge (all threads in futex wait, 0% CPU) on this machine;
-# end the session with a traceback rather than hang CI.
+# A wedged XLA:CPU (issue 18: jaxlib 0.10's LAPACK pool deadlock, now avoided on import) must end the
+# session with a traceback rather than hang CI.
 WATCHDOG_S = 1800
 
 
