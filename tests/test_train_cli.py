@@ -151,7 +151,7 @@ def test_unreadable_init_checkpoint_exits_2(toy_env, capsys, tmp_path):
         [*FAST, "--stage", "weakness", "--init-checkpoint", str(broken), "--output-dir", str(tmp_path / "w")],
         capsys,
     )
-    assert code == 2 and "could not read checkpoint" in text and str(broken) in text
+    assert code == 2 and "is damaged" in text and str(broken) in text and "Traceback" not in text
 
 
 def test_study_runs_every_stage_and_skips_finished_ones_on_rerun(toy_env, capsys, tmp_path):
