@@ -374,7 +374,10 @@ def train_stage(
                         ep_len=f"{metrics['episode/length']:.1f}",
                         refresh=False,
                     )
-                    bar.update(steps_per_iteration)
+                    if iteration >= total:  # close() draws the final line; update() would draw it too
+                        bar.n += steps_per_iteration
+                    else:
+                        bar.update(steps_per_iteration)
                     if requests.received is not None:
                         stopped = requests.received
                     elif max_minutes is not None:
