@@ -114,11 +114,6 @@ class StageResult:
         return self.env_steps_run / self.train_s if self.train_s > 0 else math.nan
 
 
-def check_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> None:
-    """Raise RunError unless `run` may write into `run_dir` (see `prepare_run_dir`); writes nothing."""
-    _check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
-
-
 def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
     """Check that `run` may write into `run_dir`, write its config there; True if it resumes a run.
 
@@ -127,7 +122,7 @@ def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: b
     run is always refused, so a typo can never delete unrelated files. A resumed run's
     `run_config.json` is left as it is (the checkpoints carry their own config).
     """
-    occupied = _check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
+    occupied = check_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
     if occupied and overwrite:
         shutil.rmtree(run_dir)
         occupied = False
@@ -140,8 +135,9 @@ def prepare_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: b
     return occupied
 
 
-def _check_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
-    """True if `run_dir` holds a run already."""
+def check_run_dir(run_dir: Path, run: RunConfig, *, resume: bool, overwrite: bool) -> bool:
+    """Raise RunError unless `run` may write into `run_dir` (see `prepare_run_dir`); writes nothing.
+    True if `run_dir` holds a run already."""
     if resume and overwrite:
         raise RunError("--resume and --overwrite exclude each other: continue the run, or replace it")
     if run_dir.exists() and not run_dir.is_dir():

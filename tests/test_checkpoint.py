@@ -34,6 +34,12 @@ class _Killed(Exception):
     pass
 
 
+def kill_after_3(iteration, metrics):
+    """`on_iteration` that simulates a kill after iteration 3 (checkpoints every 2: iteration 3 is lost)."""
+    if iteration == 3:
+        raise _Killed
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """The same 4-iteration run twice: straight through, and killed after iteration 3 then resumed.
@@ -43,11 +49,6 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     quiet = dict(progress=False, log=lambda _: None)
     straight = train.train_stage(TOY_RUN, root / "straight", env=ToyReachEnv(exo=False), **quiet)
-
-    def kill_after_3(iteration, metrics):
-        if iteration == 3:
-            raise _Killed
-
     with pytest.raises(_Killed):
         train.train_stage(
             TOY_RUN, root / "killed", env=ToyReachEnv(exo=False), on_iteration=kill_after_3, **quiet
@@ -305,11 +306,6 @@ def test_compact_checkpoint_round_trip_leaves_out_the_env_state(tmp_path):
 def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
     quiet = dict(progress=False, log=lambda _: None)
     straight = train.train_stage(COMPACT_RUN, tmp_path / "straight", env=ToyReachEnv(exo=False), **quiet)
-
-    def kill_after_3(iteration, metrics):
-        if iteration == 3:
-            raise _Killed
-
     with pytest.raises(_Killed):
         train.train_stage(COMPACT_RUN, tmp_path / "killed", env=ToyReachEnv(exo=False),
                           on_iteration=kill_after_3, **quiet)
