@@ -28,6 +28,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -102,7 +103,7 @@ def run(args) -> int:
                 codes[name] = proc.wait()
         except KeyboardInterrupt:  # pass the stop on: every run writes its checkpoint
             for proc in procs.values():
-                proc.send_signal(2)
+                proc.send_signal(signal.SIGINT)
             codes = {name: proc.wait() for name, proc in procs.items()}
     else:
         started = time.monotonic()
