@@ -48,6 +48,9 @@ PANELS = (
     ("action_std/human", "action std (human)"),
     ("env/fell", "fall rate per step"),
     ("env/off_reference", "off-reference rate per step"),
+    ("env/forward_speed", "pelvis forward speed (m/s; target 1.25)"),
+    ("env/joint_error", "leg-joint error (rad)"),
+    ("env/pelvis_lag", "pelvis lag behind 1.25 m/s (m)"),
     ("steps_per_s", "env steps/s"),
 )
 
@@ -226,12 +229,13 @@ def plot(folder: str | os.PathLike) -> Path:
     plt.close(fig)
     table = folder / "summary.md"
     lines = ["| variant | iterations | env steps | episode length | reward/step | explained var. | "
-             "approx KL | action std | steps/s |", "|" + " --- |" * 9]
+             "forward speed | approx KL | action std | steps/s |", "|" + " --- |" * 10]
     for name, rows in curves.items():
         s = summary(rows)
         lines.append(
             f"| {name} | {s['iterations']} | {s['env_steps'] / 1e6:.1f}M | {s['episode/length']:.1f} | "
-            f"{s['rollout/reward']:.4f} | {s['value/explained_variance']:.2f} | {s['approx_kl/human']:.4f} | "
+            f"{s['rollout/reward']:.4f} | {s['value/explained_variance']:.2f} | {s['env/forward_speed']:.2f} | "
+            f"{s['approx_kl/human']:.4f} | "
             f"{s['action_std/human']:.3f} | {s['steps_per_s']:,.0f} |")
     table.write_text("Means over each variant's last 10 iterations.\n\n" + "\n".join(lines) + "\n")
     print(table.read_text())

@@ -284,4 +284,10 @@ def resume_differences(stored: Mapping[str, Any], requested: RunConfig) -> list[
     ignore = RESUMABLE_FIELDS
     if not requested.ppo.anneal_learning_rate:
         ignore = (*ignore, "ppo.num_timesteps")
+    try:
+        # A run saved before a field existed ran with that field's default (new fields default to the
+        # old behaviour), so it is read with today's defaults filled in.
+        stored = to_dict(run_config_from_dict(stored))
+    except (ValueError, TypeError):
+        pass  # unreadable or from a newer version: compare as stored, every difference named
     return config_differences(stored, to_dict(requested), ignore=ignore)

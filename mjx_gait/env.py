@@ -75,6 +75,10 @@ class EnvConfig:
     max_joint_error: float = 0.7
     """Termination when the error of the tracked leg joint angles exceeds this (rad): their RMS, or
     with `termination="any"` any one of them."""
+    max_pelvis_lag: float | None = None
+    """Termination when the pelvis is more than this (m) behind or ahead of a point that leaves the
+    episode's start at `target_speed` along x. None (the paper's rules) lets a policy stand still or
+    turn away and still collect most of eq. 3's reward; 0.5 m ends a standing episode after 0.4 s."""
     termination: str = "rms"
     """How `max_joint_error` reads the 10 leg-joint errors: "rms" (their RMS) or "any" (the largest
     one, as MyoAssist's walking env ends an episode when any tracked joint is off by more than 0.6)."""
@@ -122,6 +126,8 @@ class EnvConfig:
             raise ValueError(f"warp_max_envs must be an integer >= 1, got {self.warp_max_envs!r}")
         if not (isinstance(self.record_every, int) and self.record_every >= 1):
             raise ValueError(f"record_every must be an integer >= 1, got {self.record_every!r}")
+        if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
+            raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")
         if self.min_pelvis_height < 0 or self.max_joint_error <= 0:
             raise ValueError(
                 f"min_pelvis_height must be >= 0 and max_joint_error > 0, got "
@@ -296,8 +302,9 @@ class GaitEnv(Env):
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
-        metrics.update({"joint_error": zero, "exo_torque": zero, "reward": zero})
-        return State(data, obs, zero, zero, metrics, {})
+        metrics.update({"joint_error": zero, "pelvis_lag": zero, "exo_torque": zero, "reward": zero})
+        # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
+        return State(data, obs, zero, zero, metrics, {"start_time": data.time})
 
     def step(self, state: State, action: jax.Array) -> State:
         data, nan, _ = self._advance(state.pipeline_state, action, record=False)
@@ -435,6 +442,9 @@ class GaitEnv(Env):
         reward = reward_lib.combine(cfg.reward, terms)
         fell = data.qpos[2] < cfg.min_pelvis_height
         off = joint_err > cfg.max_joint_error
+        lag = cfg.target_speed * (data.time - state.info["start_time"]) - data.qpos[0]
+        if cfg.max_pelvis_lag is not None:
+            off = off | (jnp.abs(lag) > cfg.max_pelvis_lag)
         done = fell | off | nan
         reward = jnp.where(nan, 0.0, reward)
         exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())
@@ -446,6 +456,7 @@ class GaitEnv(Env):
             off_reference=off.astype(jnp.float32),
             forward_speed=data.qvel[0],
             joint_error=joint_err,
+            pelvis_lag=lag.astype(jnp.float32),
             exo_torque=self._exo_torque(data),
             reward=reward.astype(jnp.float32),  # brax's training loop expects the total here
         )

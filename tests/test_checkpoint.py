@@ -131,6 +131,16 @@ def test_resume_rejects_another_config_naming_the_fields(runs, tmp_path):
     assert "checkpoint_every" not in message
 
 
+def test_a_run_saved_before_a_field_existed_resumes_at_its_default():
+    stored = config_lib.to_dict(TOY_RUN)
+    del stored["env"]["max_pelvis_lag"]  # as written before that field was added
+    assert config_lib.resume_differences(stored, TOY_RUN) == []
+    lagged = dataclasses.replace(TOY_RUN, env=dataclasses.replace(TOY_RUN.env, max_pelvis_lag=0.5))
+    assert config_lib.resume_differences(stored, lagged) == [
+        "env.max_pelvis_lag: stored None, requested 0.5"
+    ]
+
+
 def test_existing_run_is_never_overwritten_by_mistake(runs, tmp_path):
     straight, _, _ = runs
     with pytest.raises(train.RunError, match=r"already holds a run \(stage baseline, iteration 4/4\)"):

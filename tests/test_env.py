@@ -1,5 +1,8 @@
 """The gait env: jit reset/step, documented shapes, reward at the reference, NaN handling, batched alpha."""
 
+import copy
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,6 +65,23 @@ def test_step_rollout_no_nan_and_metrics(exo_env, exo_env_fns):
     assert float(step(s, a.at[26].set(1.0)).metrics["exo_torque"]) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    s0 = reset(jax.random.PRNGKey(4))
+    a = jnp.zeros(27).at[26].set(1.0)
+    s1 = step(step(s0, a), a)
+    x = float(s1.pipeline_state.qpos[0])
+    lag = 1.25 * 2 / 30 - x  # every episode starts at x = 0; two control steps at 1.25 m/s
+    assert float(s1.metrics["pelvis_lag"]) == pytest.approx(lag, abs=1e-5)
+    assert abs(lag) > 1e-3 and float(s1.done) == 0.0  # off by default (the paper's rules)
+    # The same transition under a tolerance just below and just above |lag|; `_finish` is eager here.
+    for tolerance, ended in ((abs(lag) * 0.9, 1.0), (abs(lag) * 1.1, 0.0)):
+        lagged = copy.copy(exo_env)
+        lagged.config = dataclasses.replace(exo_env.config, max_pelvis_lag=tolerance)
+        out = lagged._finish(s1, s1.pipeline_state, a, jnp.array(False))
+        assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
+
+
 def test_nan_ends_episode_without_propagating(exo_env, exo_env_fns):
     reset, step = exo_env_fns
     s = reset(jax.random.PRNGKey(2))
@@ -102,6 +122,8 @@ def test_config_validation():
         env_lib.EnvConfig(impl="cuda")
     with pytest.raises(ValueError, match=r"\(0, 1\]"):
         env_lib.EnvConfig(alpha=1.2)
+    with pytest.raises(ValueError, match=r"max_pelvis_lag must be > 0 m or null \(off\), got 0.0"):
+        env_lib.EnvConfig(max_pelvis_lag=0.0)
     with pytest.raises(ValueError, match="unknown env option"):
         env_lib.make_env(speed=1.0)
     with pytest.raises(ValueError, match=r"\(0, 1\]"):
