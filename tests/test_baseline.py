@@ -9,7 +9,9 @@ import pytest
 
 from mjx_gait import checkpoint, ppo
 
-BASELINE = Path(__file__).resolve().parents[1] / "results" / "baseline"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+BASELINE = RESULTS / "baseline"
+PRETRAIN = RESULTS / "baseline_paper_rules"  # its initialization (the paper's termination rules)
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
@@ -36,3 +38,14 @@ def test_committed_baseline_restores_on_this_host_and_acts():
     fresh = ppo.make_networks(env, run.ppo).init(jax.random.PRNGKey(run.seed))
     fresh_action = np.asarray(ppo.make_policy(env, run.ppo)(fresh, stored.normalizer, obs))
     assert np.abs(action - fresh_action).max() > 0.1
+    # The deviation it was trained under: episodes end 0.5 m off a 1.25 m/s pace (results/NOTES.md).
+    assert run.env.max_pelvis_lag == 0.5
+
+
+@pytest.mark.skipif(not PRETRAIN.is_dir(), reason="no committed pretraining run")
+def test_the_baselines_initialization_restores_and_is_where_it_started():
+    pretrain = checkpoint.restore_networks(PRETRAIN)  # verifies the stored checksums
+    assert pretrain.run_config.env.max_pelvis_lag is None  # saved before the field existed: the default
+    baseline = checkpoint.restore_networks(BASELINE)
+    assert baseline.run_config.init_checkpoint.endswith(f"checkpoints/{pretrain.metadata['iteration']}")
+    assert checkpoint.read_progress(PRETRAIN)[-1]["env_steps"] == pretrain.metadata["env_steps"]
