@@ -14,7 +14,9 @@ import time
 from collections.abc import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+from mujoco import mjx
 
 from benchmarks import _common
 from mjx_gait import env as env_lib
@@ -42,11 +44,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=8,
         help="envs reset once (one compiled reset), tiled over every batch size",
     )
+    parser.add_argument(
+        "--compare-guard",
+        action="store_true",
+        help="also time the NaN guard before 2026-12-16 (the whole mjx.Data selected at every substep) "
+        "at every batch size, and record the ratio",
+    )
 
 
-def make_start(args: argparse.Namespace):
+class WholeDataGuardEnv(env_lib.GaitEnv):
+    """The gait env with the NaN guard it had before 2026-12-16: every substep selects the whole
+    mjx.Data of an env that turned non-finite (the baseline of `--compare-guard`)."""
+
+    def _advance(self, data, action, record: bool):
+        data = data.replace(ctrl=self._ctrl(action).astype(data.ctrl.dtype))
+
+        def substep(carry, _):
+            d, bad = carry
+            nd = mjx.step(self.sys, d)
+            ok = jnp.isfinite(nd.qpos).all() & jnp.isfinite(nd.qvel).all() & jnp.isfinite(nd.act).all()
+            nd = nd.where(~ok, d)
+            return (nd, bad | ~ok), (self._sample(nd) if record else None)
+
+        return self._substeps(substep, data, record)
+
+
+def make_start(args: argparse.Namespace, env_class=env_lib.GaitEnv):
     """The env, its training wrapper and a wrapped reset state `[num_starts, ...]`."""
     env = env_lib.make_env(exo=True, impl=args.impl)
+    if env_class is not type(env):
+        env = env_class(env.config)
     wrapped = env_lib.wrap_for_training(env, args.episode_length)
     # Raw uint32 keys: brax's EpisodeWrapper sizes its counters from rng.shape[:-1].
     keys = jax.random.key_data(jax.random.split(jax.random.key(args.seed), args.num_starts))
@@ -70,9 +97,13 @@ def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | Non
         "reset_compile_and_run_s": round(reset_s, 3),
     }
     step = jax.jit(wrapped.step, donate_argnums=0)
+    guards = [("carried_fields", env, step, start_state)]
+    if getattr(args, "compare_guard", False):
+        old_env, old_wrapped, old_state, _ = make_start(args, WholeDataGuardEnv)
+        guards.append(("whole_data", old_env, jax.jit(old_wrapped.step, donate_argnums=0), old_state))
     records = []
-    for batch in sizes:
-        record = {**base, "batch_size": batch}
+    for batch, (guard, env, step, start_state) in ((b, g) for b in sizes for g in guards):
+        record = {**base, "batch_size": batch, "nan_guard": guard}
         stop = budget.reason_to_stop(batch)
         if stop:
             records.append(_common.emit({**record, "status": "skipped", "reason": stop}, args.out))
@@ -88,6 +119,9 @@ def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | Non
         budget.record(batch, record["compile_s"], record["run_s"], record["per_call_s"])
         if native_steps_per_s:
             record["ratio_to_native"] = record["physics_steps_per_s"] / native_steps_per_s
+        if guard == "whole_data" and records and records[-1].get("status") == "ok":
+            speedup = records[-1]["control_steps_per_s"] / record["control_steps_per_s"]
+            record["carried_fields_speedup"] = speedup
         records.append(_common.emit(record, args.out))
     return records
 

@@ -234,9 +234,9 @@ def plot(folder: str | os.PathLike) -> Path:
         s = summary(rows)
         lines.append(
             f"| {name} | {s['iterations']} | {s['env_steps'] / 1e6:.1f}M | {s['episode/length']:.1f} | "
-            f"{s['rollout/reward']:.4f} | {s['value/explained_variance']:.2f} | {s['env/forward_speed']:.2f} | "
-            f"{s['approx_kl/human']:.4f} | "
-            f"{s['action_std/human']:.3f} | {s['steps_per_s']:,.0f} |")
+            f"{s['rollout/reward']:.4f} | {s['value/explained_variance']:.2f} | "
+            f"{s['env/forward_speed']:.2f} | {s['approx_kl/human']:.4f} | {s['action_std/human']:.3f} | "
+            f"{s['steps_per_s']:,.0f} |")
     table.write_text("Means over each variant's last 10 iterations.\n\n" + "\n".join(lines) + "\n")
     print(table.read_text())
     return path

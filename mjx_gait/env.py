@@ -324,18 +324,35 @@ class GaitEnv(Env):
             ctrl = ctrl.at[self._exo_id].set((action[self._agent_actions["exo"][0]] - 1.0) / 2.0)
         return ctrl
 
+    # What one substep hands the next: every other Data field is recomputed from these (and ctrl).
+    CARRIED_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart")
+
     def _advance(self, data, action, record: bool):
-        """n_substeps physics steps. An env that turns non-finite freezes at its last finite state, so
-        a NaN never reaches the batch's solver loops; the episode then ends with metrics['nan'] = 1."""
+        """n_substeps physics steps. A substep that turns an env non-finite is undone in the fields the
+        next substep reads (`CARRIED_FIELDS`), so a NaN never reaches the batch's solver loops; once the
+        control step ends, such an env returns whole to where its control step began, and its episode
+        ends with metrics['nan'] = 1."""
         data = data.replace(ctrl=self._ctrl(action).astype(data.ctrl.dtype))
+        start = data
 
         def substep(carry, _):
             d, bad = carry
             nd = mjx.step(self.sys, d)
-            ok = jnp.isfinite(nd.qpos).all() & jnp.isfinite(nd.qvel).all() & jnp.isfinite(nd.act).all()
-            nd = nd.where(~ok, d)  # not tree.map: MJX-Warp's contact buffers are shared by all envs
+            ok = jnp.all(jnp.stack([jnp.isfinite(getattr(nd, f)).all() for f in self.CARRIED_FIELDS]))
+            nd = self._keep_finite(nd, d, ok)
             return (nd, bad | ~ok), (self._sample(nd) if record else None)
 
+        data, bad, trace = self._substeps(substep, data, record)
+        # One whole-Data select per control step, not per substep (not tree.map: MJX-Warp's contact
+        # buffers are shared by all envs).
+        return data.where(bad, start), bad, trace
+
+    def _keep_finite(self, new, old, ok):
+        """`new` with the carried fields of `old` where not `ok`."""
+        kept = {f: jnp.where(ok, getattr(new, f), getattr(old, f)) for f in self.CARRIED_FIELDS}
+        return new.replace(**kept)
+
+    def _substeps(self, substep, data, record: bool):
         k, n = self.config.record_every, self.config.n_substeps
         if not record:
             (data, bad), _ = jax.lax.scan(substep, (data, jnp.array(False)), None, length=n)

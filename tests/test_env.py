@@ -82,14 +82,42 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
 
 
-def test_nan_ends_episode_without_propagating(exo_env, exo_env_fns):
+def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch):
+    """A fault planted inside env 0's control step (substep 11 of 40 returns NaN velocities): no substep
+    of either env is handed a non-finite carried state, env 0 ends its episode back where its control
+    step began, env 1 steps as if alone."""
     reset, step = exo_env_fns
-    s = reset(jax.random.PRNGKey(2))
-    bad = s.replace(pipeline_state=s.pipeline_state.replace(qvel=s.pipeline_state.qvel.at[10].set(jnp.nan)))
-    out = step(bad, jnp.zeros(27))
-    assert float(out.done) == 1.0 and float(out.metrics["nan"]) == 1.0
+    states = [reset(jax.random.PRNGKey(k)) for k in (2, 5)]
+    dt = exo_env.config.sim_dt
+    t_fault = float(states[0].pipeline_state.time) + 10 * dt
+    assert abs(float(states[1].pipeline_state.time) - t_fault) % dt > 0.1 * dt  # env 1 never hits it
+    real_step, inputs_finite = env_lib.mjx.step, []
+
+    def faulty_step(sys, d):
+        carried = [getattr(d, f) for f in env_lib.GaitEnv.CARRIED_FIELDS]
+        finite = jnp.all(jnp.stack([jnp.isfinite(x).all() for x in carried]))
+        jax.debug.callback(lambda ok: inputs_finite.append(np.asarray(ok)), finite)
+        nd = real_step(sys, d)
+        hit = jnp.abs(d.time - t_fault) < 0.1 * dt
+        return nd.replace(qvel=jnp.where(hit, jnp.nan, nd.qvel))
+
+    monkeypatch.setattr(env_lib.mjx, "step", faulty_step)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    actions = jnp.zeros((2, 27))
+    out = jax.jit(jax.vmap(exo_env.step))(batch, actions)
+    jax.effects_barrier()
+    monkeypatch.undo()
+    seen = np.concatenate([np.ravel(x) for x in inputs_finite])
+    assert seen.size == 2 * exo_env.config.n_substeps and seen.all()
+    np.testing.assert_array_equal(np.asarray(out.metrics["nan"]), [1.0, 0.0])
+    assert float(out.done[0]) == 1.0 and float(out.reward[0]) == 0.0
     assert np.isfinite(np.asarray(out.obs["state"])).all()
-    assert float(out.reward) == 0.0
+    start = states[0].pipeline_state
+    np.testing.assert_array_equal(np.asarray(out.pipeline_state.qpos[0]), np.asarray(start.qpos))
+    assert float(out.pipeline_state.time[0]) == float(start.time)
+    alone = step(states[1], actions[1])
+    np.testing.assert_allclose(np.asarray(out.pipeline_state.qpos[1]), np.asarray(alone.pipeline_state.qpos),
+                               atol=1e-5)
 
 
 def test_batched_alpha_changes_right_forces_only(exo_env, exo_env_fns):
