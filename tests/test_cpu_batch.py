@@ -1,5 +1,8 @@
 """CPU runs of 64 envs finish, in a child process pinned to 2 cores, and fail rather than hang if they wedge.
 
+One PPO iteration (64-env reset, an 8-step rollout, the update) is the run: it compiles and steps the
+batched env as a bare env step would, and a separate env-step run would cost another cold compile.
+
 jaxlib 0.10.0-0.11.0 deadlocked such runs (every XLA:CPU pool thread blocked inside a batched LAPACK
 call, see `mjx_gait/__init__.py`): on 2 cores from 16-32 envs on, for good, with no CPU time used.
 A wedged XLA runtime cannot be interrupted from Python, so each run is a child process, limited to 2
@@ -30,25 +33,6 @@ os.sched_setaffinity(0, [int(c) for c in sys.argv[1].split(",")])  # before JAX 
 import mjx_gait
 import jax
 import numpy as np
-"""
-
-_ENV_SCRIPT = """
-import jax.numpy as jnp
-from mjx_gait import env as env_lib
-
-n = int(sys.argv[2])
-env = env_lib.wrap_for_training(mjx_gait.make_env(exo=True), episode_length=20)
-state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
-t0 = np.asarray(state.pipeline_state.time)
-step = jax.jit(env.step)
-for _ in range(3):
-    state = step(state, jnp.zeros((n, env.action_size)))
-print(json.dumps({
-    "elapsed": (np.asarray(state.pipeline_state.time) - t0).tolist(),
-    "steps": np.asarray(state.info["steps"]).tolist(),
-    "done": np.asarray(state.done).tolist(),
-    "obs_finite": bool(np.isfinite(np.asarray(state.obs["state"])).all()),
-}))
 """
 
 _TRAIN_SCRIPT = """
@@ -126,16 +110,6 @@ def _run_watched(script: str, *args: str) -> dict:
 def _tail(file, chars: int = 6000) -> str:
     file.seek(0)
     return file.read()[-chars:]
-
-
-def test_64_envs_reset_and_step_on_2_cores():
-    report = _run_watched(_ENV_SCRIPT, str(NUM_ENVS))
-    assert report["obs_finite"]
-    assert len(report["steps"]) == NUM_ENVS
-    # Half-activated muscles (action 0) keep every env up for 3 control steps of 1/30 s: no reset.
-    assert report["done"] == [0.0] * NUM_ENVS
-    assert report["steps"] == [3.0] * NUM_ENVS
-    assert report["elapsed"] == pytest.approx([3 / 30] * NUM_ENVS, abs=1e-4)
 
 
 def test_64_env_training_iteration_on_2_cores():

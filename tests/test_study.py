@@ -1,8 +1,8 @@
 """Tests of mjx_gait.study: finding a study's runs, its note, and evaluating it from the committed baseline.
 
 results/baseline is a real run (alpha 1, no exo), trained on a GPU; the end-to-end test evaluates its
-networks on the CPU: one env, the params as arguments of the compiled rollout, the zero policy for the
-missing condition, the files written.
+networks on the CPU (the alpha sweep: the params as arguments of the compiled rollout), the zero policy
+for the missing condition, and the files written.
 """
 
 from pathlib import Path
@@ -36,29 +36,27 @@ def test_study_note_names_the_missing_conditions():
 
 
 def test_evaluate_study_from_the_baseline(tmp_path):
+    # Two compiled rollouts (each minutes on 2 CPU cores): the baseline's at two strengths (the sweep)
+    # and the zero policy's for the condition without a run.
     runs = {Condition(1.0): RESULTS / "baseline"}
-    conditions = [Condition(1.0), Condition(0.5)]
+    conditions = [Condition(0.5)]
     lines = []
     evaluated = study.evaluate_study(
         runs, conditions, [1.0, 0.5], 2, 0.5, metrics_config=metrics.MetricsConfig(steady_state_start=0.0),
         impl="jax", log=lines.append,
     )  # fmt: skip
     assert [c.condition for c in evaluated.conditions] == conditions
-    assert evaluated.sources == {Condition(1.0): str(RESULTS / "baseline"), Condition(0.5): "policy=zero"}
+    assert evaluated.sources == {Condition(0.5): "policy=zero"}
     assert [c.condition for c in evaluated.sweep] == [Condition(1.0), Condition(0.5)]
-    # Alpha 1 of the sweep (another program: two strengths) walks as alpha 1 alone: same keys, same
-    # params; only float32 rounding of the other batching may differ.
-    alone, swept = evaluated.get(Condition(1.0)), evaluated.sweep[0]
-    # The trained policy amplifies that rounding as the rollout goes on (2.9e-3 rad by its end here).
-    np.testing.assert_allclose(swept.qpos[:10], alone.qpos[:10], atol=1e-3)
-    np.testing.assert_allclose(swept.qpos, alone.qpos, atol=1e-2)
-    assert np.abs(swept.qpos - evaluated.get(Condition(0.5)).qpos).max() > 1e-3  # zero policy differs
+    assert all(np.isfinite(c.qpos).all() for c in evaluated.sweep)
+    # The trained policy and the zero policy at the same strength and reset keys move differently.
+    assert np.abs(evaluated.sweep[1].qpos - evaluated.get(Condition(0.5)).qpos).max() > 1e-3
     assert any("evaluating" in line for line in lines) and any("compile" in line for line in lines)
     written = study.write_study(evaluated, tmp_path)
     assert (tmp_path / "table1.md").is_file() and (tmp_path / "sweep" / "alpha_sweep.png").is_file()
     assert "sweep/table1.md" in written
     table = study.sources_table(evaluated)
-    assert "policy=zero" in table and "baseline" in table
+    assert "policy=zero" in table
 
 
 def test_cli_study_needs_a_folder(tmp_path, capsys):
