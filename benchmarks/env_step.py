@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--episode-length",
         type=int,
         default=None,
-        help="control steps before truncation (default: the env's, 300)",
+        help="control steps before truncation (default: EnvConfig's episode_length)",
     )
     parser.add_argument(
         "--num-starts",
@@ -71,10 +71,11 @@ class WholeDataGuardEnv(env_lib.GaitEnv):
 
 def make_start(args: argparse.Namespace, env_class=env_lib.GaitEnv):
     """The env, its training wrapper and a wrapped reset state `[num_starts, ...]`."""
-    env = env_lib.make_env(exo=True, impl=args.impl)
+    length = {} if args.episode_length is None else {"episode_length": args.episode_length}
+    env = env_lib.make_env(exo=True, impl=args.impl, **length)
     if env_class is not type(env):
         env = env_class(env.config)
-    wrapped = env_lib.wrap_for_training(env, args.episode_length)
+    wrapped = env_lib.wrap_for_training(env)
     # Raw uint32 keys: brax's EpisodeWrapper sizes its counters from rng.shape[:-1].
     keys = jax.random.key_data(jax.random.split(jax.random.key(args.seed), args.num_starts))
     t0 = time.perf_counter()
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | Non
         "impl_effective": _common.impl_name(env.sys),
         "n_substeps": env.config.n_substeps,
         "timestep": env.config.sim_dt,
-        "episode_length": args.episode_length or env.config.episode_length,
+        "episode_length": env.config.episode_length,
         "reset_compile_and_run_s": round(reset_s, 3),
     }
     step = jax.jit(wrapped.step, donate_argnums=0)
@@ -128,7 +129,7 @@ def run(args: argparse.Namespace, *, start=None, native_steps_per_s: float | Non
 
 def _measure(env, step, start_state, batch: int, args) -> dict:
     if env.impl == "warp":  # its shared contact buffer must be sized for `batch`: reset at that size
-        wrapped = env_lib.wrap_for_training(env, args.episode_length)
+        wrapped = env_lib.wrap_for_training(env)
         keys = jax.random.key_data(jax.random.split(jax.random.key(args.seed), batch))
         state = jax.jit(wrapped.reset)(keys)
     else:

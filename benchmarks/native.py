@@ -160,7 +160,8 @@ def run(
     steps = control * N_SUBSTEPS
     secs = np.array([w["seconds"] for w in workers])
     per_process = steps / secs
-    opts = model_lib.ModelOptions(**options)
+    timestep = options.get("timestep", model_lib.DEFAULT_TIMESTEP)
+    opts = model_lib.ModelOptions(**{k: v for k, v in options.items() if k != "timestep"})
     record = {
         "benchmark": "native",
         "status": "ok",
@@ -169,7 +170,7 @@ def run(
         "batch_size": args.processes,
         "dtype": "float64",
         "n_substeps": N_SUBSTEPS,
-        "timestep": opts.timestep,
+        "timestep": timestep,
         "model_options": {k: v for k, v in dataclasses.asdict(opts).items() if k != "floor_size"},
         "compile_s": 0.0,
         "wall_s_including_startup": round(wall, 3),

@@ -63,7 +63,7 @@ def parse_variants(text: str) -> list[dict]:
         for item in chunk.split(","):
             name, _, value = item.partition("=")
             name = name.strip()
-            allowed = sorted(set(fields) - {"timestep"})  # the timestep is the env's sim_dt
+            allowed = sorted(fields)  # not the timestep: it is the env's sim_dt
             if name not in allowed:
                 raise SystemExit(f"unknown or fixed model option {name!r}; allowed: {allowed}")
             kind, value = type(getattr(defaults, name)), value.strip()
@@ -106,7 +106,7 @@ def run(
     envs = []
     for variant in parse_variants(args.variants):
         env = env_lib.make_env(exo=True, impl=args.impl, model=model_lib.ModelOptions(**variant))
-        opts = dataclasses.asdict(env.config.model_options)
+        opts = dataclasses.asdict(env.config.model)
         base = {
             "benchmark": "physics",
             "impl": args.impl,

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import jax
 
 from benchmarks import _common
+from mjx_gait import config as config_lib
 from mjx_gait import env as env_lib
 
 # PPOConfig fields that --num-envs etc. may override, if the config still has them.
@@ -89,7 +90,9 @@ def _describe(config) -> dict:
 
 
 def _measure(ppo, config, args) -> dict:
-    env = env_lib.make_env(exo=True, impl=args.impl)
+    # The time limit the training CLI uses with this preset.
+    length = config_lib.PRESET_EPISODE_LENGTHS[args.preset]
+    env = env_lib.make_env(exo=True, impl=args.impl, episode_length=length)
     init_fn, update_fn = ppo.make_ppo(env, config)[:2]
     t0 = time.perf_counter()
     state = jax.block_until_ready(init_fn(jax.random.key(args.seed)))

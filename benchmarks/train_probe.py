@@ -12,6 +12,7 @@ import jax
 import numpy as np
 
 from mjx_gait import make_env
+from mjx_gait.config import PRESET_EPISODE_LENGTHS
 from mjx_gait.ppo import PRESETS, make_ppo
 
 
@@ -27,7 +28,7 @@ def main(argv=None):
     cfg = PRESETS[args.preset]
     over = {k: v for k, v in (("num_envs", args.num_envs), ("learning_rate", args.learning_rate)) if v}
     cfg = dataclasses.replace(cfg, **over)
-    env = make_env(exo=args.exo)
+    env = make_env(exo=args.exo, episode_length=PRESET_EPISODE_LENGTHS[args.preset])
     init_fn, update_fn = make_ppo(env, cfg)
     t0 = time.time()
     state = jax.jit(init_fn)(jax.random.PRNGKey(0))

@@ -2,13 +2,16 @@
 
 Importing jax, brax and mujoco.mjx takes 5-20 s; this module imports none of them, so that a bad flag is
 answered at once. `train.main` and `evaluate.main` come here too: one parser and one check per CLI. The
-names below repeat the library's (`config.STAGES`, `env.IMPLS`, `ppo.PRESETS`, `evaluate.POLICIES`,
-`metrics.MetricsConfig`), which tests/test_cli_light.py compares.
+defaults of the run flags are read from `config.RunConfig` (a light import); a flag whose dataclass lives
+in a heavy module (`--steady-state`) defaults to None, resolved after the import. `IMPLS` and `POLICIES`
+repeat the library's (`env.IMPLS`, `evaluate.POLICIES`) and `PRESETS` are the keys of
+`config.PRESET_EPISODE_LENGTHS` (`ppo.PRESETS`' names), which tests/test_cli_light.py compares.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -17,13 +20,20 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_gait import config
 from mjx_gait.paper import Condition
 
-STAGES = ("baseline", "weakness", "exo")
+STAGES = config.STAGES
 IMPLS = ("jax", "warp")
-PRESETS = ("gpu", "paper", "tiny", "walk")
+PRESETS = tuple(sorted(config.PRESET_EPISODE_LENGTHS))
 POLICIES = ("passive", "zero")
-STEADY_STATE_START = 2.0
+RUN_DEFAULTS = {
+    f.name: f.default for f in dataclasses.fields(config.RunConfig) if f.default is not dataclasses.MISSING
+}
+"""`RunConfig`'s defaults: those of --stage, --seed, --checkpoint-every and --keep-checkpoints."""
+CLI_DEFAULT_STEPS = {"tiny": 2048}
+"""Env steps of a run without --steps, where not the preset's num_timesteps: the tiny preset's default
+is a ~2 minute check on 2 CPU cores (~70 env steps/s after ~90 s of compilation)."""
 
 EXIT_TIME_BUDGET = 3
 """Exit status of a training run stopped by --max-minutes before its end (a checkpoint was written)."""
@@ -101,8 +111,9 @@ def train_parser() -> argparse.ArgumentParser:
         prog="python -m mjx_gait.train",
         description=(
             "Train one stage of the weakness/exoskeleton study with multi-agent PPO, or the whole study "
-            "(--study). Without flags: a ~2 minute CPU check, the tiny preset for 2048 env steps of the "
-            "healthy baseline, into runs/baseline."
+            f"(--study). Without flags: a ~2 minute CPU check, the {config.DEFAULT_PRESET} preset for "
+            f"{CLI_DEFAULT_STEPS[config.DEFAULT_PRESET]} env steps of the healthy baseline, into "
+            "runs/baseline."
         ),
         epilog=(
             "Stages (paper Method): baseline = healthy model (alpha 1, no exo); weakness = fine-tune a "
@@ -114,13 +125,17 @@ def train_parser() -> argparse.ArgumentParser:
     )
     stage = parser.add_argument_group("stage")
     stage.add_argument(
-        "--stage", choices=STAGES, default="baseline", help="which stage to train (default: %(default)s)"
+        "--stage",
+        choices=STAGES,
+        default=RUN_DEFAULTS["stage"],
+        help="which stage to train (default: %(default)s)",
     )
     stage.add_argument(
         "--alpha",
         type=alpha,
         default=None,
-        help="right-leg muscle strength in (0, 1] (default: 1.0 for baseline, 0.5 for weakness and exo)",
+        help=f"right-leg muscle strength in (0, 1] (default: 1.0 for baseline, {config.EXO_ALPHA} for "
+        "weakness and exo)",
     )
     stage.add_argument(
         "--exo",
@@ -147,7 +162,7 @@ def train_parser() -> argparse.ArgumentParser:
     training.add_argument(
         "--preset",
         choices=PRESETS,
-        default="tiny",
+        default=config.DEFAULT_PRESET,
         help="PPO settings, a key of mjx_gait.ppo.PRESETS (default: %(default)s)",
     )
     training.add_argument(
@@ -155,7 +170,9 @@ def train_parser() -> argparse.ArgumentParser:
         type=positive_int,
         default=None,
         metavar="N",
-        help="env steps of the stage, e.g. 4e8 (default: the preset's num_timesteps; 2048 for tiny)",
+        help="env steps of the stage, e.g. 4e8 (default: the preset's num_timesteps; "
+        + ", ".join(f"{n} for {name}" for name, n in CLI_DEFAULT_STEPS.items())
+        + ")",
     )
     training.add_argument(
         "--transfer-steps",
@@ -177,10 +194,15 @@ def train_parser() -> argparse.ArgumentParser:
         type=positive_int,
         default=None,
         metavar="N",
-        help="time limit in control steps at 30 Hz (default: the preset's)",
+        help="time limit in control steps at 30 Hz, the env's episode_length (default: the preset's: "
+        + ", ".join(f"{name} {n}" for name, n in sorted(config.PRESET_EPISODE_LENGTHS.items()))
+        + ")",
     )
     training.add_argument(
-        "--seed", type=non_negative_int, default=0, help="random seed, >= 0 (default: %(default)s)"
+        "--seed",
+        type=non_negative_int,
+        default=RUN_DEFAULTS["seed"],
+        help="random seed, >= 0 (default: %(default)s)",
     )
     training.add_argument(
         "--impl",
@@ -204,7 +226,8 @@ def train_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="set any PPOConfig field, VALUE as JSON (e.g. --ppo learning_rate=1e-4 --ppo num_epochs=10)",
+        help="set any PPOConfig field, VALUE as JSON, dotted for nested ones (e.g. --ppo learning_rate=1e-4 "
+        "--ppo network.critic_hidden_sizes=[128,128]; the networks are ppo.network, a NetworkConfig)",
     )
     training.add_argument(
         "--env",
@@ -225,14 +248,14 @@ def train_parser() -> argparse.ArgumentParser:
     output.add_argument(
         "--checkpoint-every",
         type=positive_int,
-        default=10,
+        default=RUN_DEFAULTS["checkpoint_every"],
         metavar="K",
         help="iterations between checkpoints; one is always written at the end (default: %(default)s)",
     )
     output.add_argument(
         "--keep-checkpoints",
         type=positive_int,
-        default=3,
+        default=RUN_DEFAULTS["keep_checkpoints"],
         metavar="N",
         help="how many of the latest checkpoints are kept (default: %(default)s)",
     )
@@ -273,7 +296,7 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         given = [
             flag
             for flag, value in (
-                ("--stage", args.stage != "baseline"),
+                ("--stage", args.stage != RUN_DEFAULTS["stage"]),
                 ("--alpha", args.alpha is not None),
                 ("--exo/--no-exo", args.exo is not None),
                 ("--init-checkpoint", args.init_checkpoint is not None),
@@ -294,6 +317,12 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         path = Path(args.init_checkpoint).expanduser().absolute()
         if not path.exists():
             parser.error(f"--init-checkpoint: checkpoint {str(path)!r} does not exist")
+
+
+def check_steady_state(parser: argparse.ArgumentParser, start: float, seconds: float) -> None:
+    """--steady-state, given or the metrics' default (checked after the import), against --seconds."""
+    if not (math.isfinite(start) and 0 <= start < seconds):
+        parser.error(f"--steady-state {start}: must be >= 0 and below --seconds {seconds}")
 
 
 def parse_sweep(spec: str) -> np.ndarray:
@@ -355,8 +384,8 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--steady-state",
         type=float,
-        default=STEADY_STATE_START,
-        help=f"s; gait cycles before this are transient (default {STEADY_STATE_START})",
+        default=None,
+        help="s; gait cycles before this are transient (default: metrics.MetricsConfig's steady_state_start)",
     )
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (envs are pooled)")
     p.add_argument(
@@ -375,8 +404,8 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         parser.error(f"--n-envs {args.n_envs}: must be a positive integer")
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         parser.error(f"--seconds {args.seconds}: must be a positive number")
-    if not (math.isfinite(args.steady_state) and 0 <= args.steady_state < args.seconds):
-        parser.error(f"--steady-state {args.steady_state}: must be >= 0 and below --seconds {args.seconds}")
+    if args.steady_state is not None:
+        check_steady_state(parser, args.steady_state, args.seconds)
     alphas = None
     if args.sweep is not None:
         try:

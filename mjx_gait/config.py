@@ -4,7 +4,11 @@ References: paper Method (stage 1 baseline at alpha 1 without exo; stage 2 fine-
 level; joint human+exo training at alpha 0.5); Brax/Playground store the config next to each checkpoint.
 
 The JSON form is `dataclasses.asdict` with tuples as lists; `from_dict` checks every value against its
-field's annotation, rebuilds the frozen dataclasses and so re-runs every `__post_init__` check.
+field's annotation, rebuilds the frozen dataclasses and so re-runs every `__post_init__` check. Stored
+configs of an older layout are brought to today's by `migrate` (in `run_config_from_dict`).
+
+Light to import (the env and PPO modules, which load jax, are imported when first needed), so that the
+CLIs read their defaults from `RunConfig` before the heavy imports.
 """
 
 from __future__ import annotations
@@ -16,10 +20,11 @@ import math
 import types
 import typing
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from mjx_gait.env import EnvConfig
-from mjx_gait.ppo import PRESETS, PPOConfig
+if TYPE_CHECKING:
+    from mjx_gait.env import EnvConfig
+    from mjx_gait.ppo import PPOConfig
 
 STAGES = ("baseline", "weakness", "exo")
 STUDY_WEAKNESS_ALPHAS = (0.75, 0.5, 0.25)
@@ -31,6 +36,38 @@ EXO_ALPHA = 0.5
 # computed after the restore (`init_checkpoint` was only read at the start; the others are bookkeeping).
 RESUMABLE_FIELDS = ("init_checkpoint", "checkpoint_every", "keep_checkpoints", "checkpoint_env_state")
 
+DEFAULT_PRESET = "tiny"
+"""The `ppo.PRESETS` entry of a `RunConfig` without `ppo` (and of the training CLI)."""
+PRESET_EPISODE_LENGTHS = {"gpu": 1000, "paper": 1000, "tiny": 50, "walk": 1000}
+"""`EnvConfig.episode_length` (control steps) that the training CLI and the notebooks use with each preset:
+MyoAssist's 1000-step limit (`custom_max_episode_steps`), 50 for the tiny preset's CPU checks. Layouts
+before issue 15 stored it as `ppo.episode_length` as well."""
+
+_NETWORK_FIELDS = ("actor_hidden_sizes", "critic_hidden_sizes", "activation", "log_std_init", "squash_mean")
+MOVED_FIELDS = {
+    "ppo.episode_length": "env.episode_length",
+    "env.model.timestep": "env.sim_dt",
+    **{f"ppo.{name}": f"ppo.network.{name}" for name in _NETWORK_FIELDS},
+}
+"""Fields of the layout before issue 15 -> where their value is now (`migrate`)."""
+
+
+def _env_classes() -> dict[str, type]:
+    from mjx_gait.env import EnvConfig
+    from mjx_gait.ppo import PPOConfig
+
+    return {"EnvConfig": EnvConfig, "PPOConfig": PPOConfig}
+
+
+def _default_env() -> EnvConfig:
+    return _env_classes()["EnvConfig"]()
+
+
+def _default_ppo() -> PPOConfig:
+    from mjx_gait.ppo import PRESETS
+
+    return PRESETS[DEFAULT_PRESET]
+
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
@@ -38,8 +75,9 @@ class RunConfig:
 
     stage: str = "baseline"
     """One of `STAGES`: baseline (alpha 1, no exo), weakness (no exo), exo (with the exo)."""
-    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
-    ppo: PPOConfig = dataclasses.field(default_factory=lambda: PRESETS["tiny"])
+    env: EnvConfig = dataclasses.field(default_factory=_default_env)
+    """The env, its time limit (`episode_length`) included: PPO takes it from here."""
+    ppo: PPOConfig = dataclasses.field(default_factory=_default_ppo)
     seed: int = 0
     """Seed of network init, env resets and every later random draw; >= 0."""
     init_checkpoint: str | None = None
@@ -55,20 +93,18 @@ class RunConfig:
     counters, RNG, config), from which a resume restarts the envs from fresh resets."""
 
     def __post_init__(self):
+        classes = _env_classes()
         _require(self.stage in STAGES, f"stage={self.stage!r}; allowed: {list(STAGES)}")
-        _require(isinstance(self.env, EnvConfig), f"env must be an EnvConfig, got {type(self.env).__name__}")
-        _require(isinstance(self.ppo, PPOConfig), f"ppo must be a PPOConfig, got {type(self.ppo).__name__}")
+        _require(isinstance(self.env, classes["EnvConfig"]),
+                 f"env must be an EnvConfig, got {type(self.env).__name__}")
+        _require(isinstance(self.ppo, classes["PPOConfig"]),
+                 f"ppo must be a PPOConfig, got {type(self.ppo).__name__}")
         for name, low in (("seed", 0), ("checkpoint_every", 1), ("keep_checkpoints", 1)):
             value = getattr(self, name)
             ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
             _require(ok, f"{name}={value!r}; must be an int >= {low}")
         _require(isinstance(self.checkpoint_env_state, bool),
                  f"checkpoint_env_state={self.checkpoint_env_state!r}; must be true or false")
-        _require(
-            self.env.episode_length == self.ppo.episode_length,
-            f"env.episode_length={self.env.episode_length} and ppo.episode_length={self.ppo.episode_length} "
-            f"differ; the trainer's time limit is ppo.episode_length, so set both to the same value",
-        )
         alpha = self.env.alpha_value
         if self.stage == "baseline":
             _require(
@@ -125,7 +161,8 @@ def from_dict(cls, data: Mapping[str, Any], _path: str = ""):
 
 @functools.cache
 def _type_hints(cls) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    # RunConfig's env and ppo annotations name classes that this module imports only when needed.
+    return typing.get_type_hints(cls, localns=_env_classes() if cls is RunConfig else None)
 
 
 class _Mismatch(ValueError):
@@ -235,7 +272,45 @@ def _as_tuples(value):
 
 
 def run_config_from_dict(data: Mapping[str, Any]) -> RunConfig:
-    return from_dict(RunConfig, data)
+    """A stored run config (any layout `migrate` reads) as a `RunConfig`."""
+    return from_dict(RunConfig, migrate(data))
+
+
+def migrate(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored run config (JSON dict) in today's layout; a copy, `data` is left as it is.
+
+    Before issue 15 `ppo.episode_length` repeated `env.episode_length` (RunConfig required them equal),
+    `ppo` held the network fields now in `ppo.network`, and `env.model.timestep` was stored but
+    replaced by `env.sim_dt` when the env was built. So: the first is dropped (an unequal pair, which no
+    run can have written, is refused), the network fields move, the timestep is dropped. A config
+    already in today's layout comes back unchanged."""
+    if not isinstance(data, Mapping):
+        return data  # from_dict names the wrong type
+    out = _jsonable(data)
+    env, ppo = out.get("env"), out.get("ppo")
+    if isinstance(ppo, dict) and "episode_length" in ppo:
+        length = ppo.pop("episode_length")
+        if isinstance(env, dict):
+            stored = env.setdefault("episode_length", length)
+            if stored != length:
+                raise ValueError(
+                    f"stored config has env.episode_length={stored!r} and ppo.episode_length={length!r}; "
+                    f"they must be equal (the time limit is now env.episode_length only)"
+                )
+    if isinstance(ppo, dict):
+        moved = {name: ppo.pop(name) for name in _NETWORK_FIELDS if name in ppo}
+        if moved:
+            network = ppo.setdefault("network", {})
+            if not isinstance(network, dict) or set(moved) & set(network):
+                raise ValueError(
+                    f"stored config has network fields {sorted(moved)} in ppo and also ppo.network="
+                    f"{network!r}; give them in ppo.network only"
+                )
+            network.update(moved)
+    model = env.get("model") if isinstance(env, dict) else None
+    if isinstance(model, dict):
+        model.pop("timestep", None)
+    return out
 
 
 def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -286,8 +361,11 @@ def resume_differences(stored: Mapping[str, Any], requested: RunConfig) -> list[
         ignore = (*ignore, "ppo.num_timesteps")
     try:
         # A run saved before a field existed ran with that field's default (new fields default to the
-        # old behaviour), so it is read with today's defaults filled in.
+        # old behaviour), so it is read with today's defaults filled in, in today's layout.
         stored = to_dict(run_config_from_dict(stored))
     except (ValueError, TypeError):
-        pass  # unreadable or from a newer version: compare as stored, every difference named
+        try:  # unreadable or from a newer version: compare as stored, every difference named
+            stored = migrate(stored)
+        except (ValueError, TypeError):
+            pass
     return config_differences(stored, to_dict(requested), ignore=ignore)

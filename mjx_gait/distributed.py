@@ -155,6 +155,8 @@ def make_data_parallel_ppo(
     config: ppo.PPOConfig,
     n_devices: int | None = None,
     randomization_fn: Callable | None = None,
+    *,
+    episode_length: int | None = None,
 ) -> tuple[Callable[..., ppo.TrainState], Callable[..., tuple[ppo.TrainState, ppo.Metrics]]]:
     """`ppo.make_ppo`'s `(init_fn, update_fn)`, with the `config.num_envs` envs split over `n_devices`.
 
@@ -163,6 +165,7 @@ def make_data_parallel_ppo(
     iteration over all devices; `state` must be in that layout (`shard_state`), as `init_fn` and
     `update_fn` return it. `update_fn` is jitted (`.lower` works); `init_fn` calls a jitted function
     (`jax.eval_shape` works). `n_devices` defaults to all devices; 1 returns `ppo.make_ppo`'s pair.
+    `episode_length`: as `ppo.make_ppo`'s.
     Raises ValueError unless `n_devices` divides `config.num_envs` and `config.minibatch_size` and that
     many devices are available, and for a `randomization_fn` with `n_devices > 1` (not supported yet).
     """
@@ -183,7 +186,7 @@ def make_data_parallel_ppo(
             f"over devices yet; use n_devices=1"
         )
     mesh = make_mesh(n_devices)
-    single_init, single_update = ppo.make_ppo(env, config, randomization_fn)
+    single_init, single_update = ppo.make_ppo(env, config, randomization_fn, episode_length=episode_length)
     if mesh.size == 1:
         return single_init, single_update
 

@@ -66,10 +66,12 @@ class EnvConfig:
     alpha: float | tuple[tuple[str, float], ...] = 1.0
     """Right-leg strength in (0, 1], or ((muscle, scale), ...) for per-muscle weakness."""
     ctrl_dt: float = 1.0 / 30.0
-    sim_dt: float = 1.0 / 1200.0
+    sim_dt: float = model_lib.DEFAULT_TIMESTEP
+    """Physics step (s): the model's timestep (`ModelOptions` has none, so this is its one source)."""
     target_speed: float = 1.25
     episode_length: int = 300
-    """Control steps before truncation (10 s at 30 Hz); used by `wrap_for_training`."""
+    """Control steps before truncation (10 s at 30 Hz): the time limit of `wrap_for_training` and of
+    PPO (`ppo.make_ppo`), which take it from here."""
     min_pelvis_height: float = 0.65
     """Termination below this pelvis height (m); standing height is about 0.93 m."""
     max_joint_error: float = 0.7
@@ -91,7 +93,7 @@ class EnvConfig:
     """Path of a user reference (`.json`, `.mot`, `.sto`, `.csv`); None is the built-in gait."""
     reward: reward_lib.RewardConfig = dataclasses.field(default_factory=reward_lib.RewardConfig)
     model: model_lib.ModelOptions = dataclasses.field(default_factory=model_lib.ModelOptions)
-    """Structural/solver options; its timestep is replaced by `sim_dt`."""
+    """Structural/solver options; the physics step is `sim_dt`."""
     record_every: int = 4
     """Substeps between samples of `step_with_trace` (4 -> 300 Hz at 1200 Hz physics)."""
     warp_max_envs: int = 32768
@@ -141,10 +143,6 @@ class EnvConfig:
     @property
     def n_substeps(self) -> int:
         return int(round(self.ctrl_dt / self.sim_dt))
-
-    @property
-    def model_options(self) -> model_lib.ModelOptions:
-        return dataclasses.replace(self.model, timestep=self.sim_dt)
 
 
 @struct.dataclass
@@ -197,7 +195,10 @@ class GaitEnv(Env):
     def __init__(self, config: EnvConfig | None = None):
         self.config = config = config or EnvConfig()
         self.mj_model = model_lib.build_model(
-            exo=config.exo, alpha=config.alpha_value, **dataclasses.asdict(config.model_options)
+            exo=config.exo,
+            alpha=config.alpha_value,
+            timestep=config.sim_dt,
+            **dataclasses.asdict(config.model),
         )
         self.sys = put_model(self.mj_model, config.impl)
         self.impl = "warp" if self.sys.impl == mjx.Impl.WARP else "jax"

@@ -55,6 +55,7 @@ import numpy as np
 from flax import struct
 
 from mjx_gait import _cli, checkpoint, figures, paper, ppo
+from mjx_gait import config as config_lib
 from mjx_gait import metrics as metrics_lib
 from mjx_gait import results as results_lib
 from mjx_gait._cli import parse_sweep
@@ -104,8 +105,8 @@ POLICIES: dict[str, Callable[[GaitEnv], Policy]] = {"zero": zero_policy, "passiv
 
 # PPOConfig fields that only steer training: checkpoints differing in them share one compiled rollout.
 _TRAINING_ONLY = (
-    "num_timesteps", "num_envs", "unroll_length", "minibatch_size", "num_epochs", "episode_length",
-    "action_repeat", "gamma", "gae_lambda", "learning_rate", "anneal_learning_rate", "adam_eps",
+    "num_timesteps", "num_envs", "unroll_length", "minibatch_size", "num_epochs", "action_repeat",
+    "gamma", "gae_lambda", "learning_rate", "anneal_learning_rate", "adam_eps",
     "max_grad_norm", "clip_epsilon", "value_clip_epsilon", "entropy_coef", "value_coef",
     "normalize_advantages", "reward_scaling",
 )  # fmt: skip
@@ -136,10 +137,10 @@ class _NetworkApply:
     def of(cls, ppo_config: ppo.PPOConfig) -> _NetworkApply:
         defaults = ppo.PPOConfig()
         shaping = dataclasses.replace(ppo_config, **{k: getattr(defaults, k) for k in _TRAINING_ONLY})
-        return cls(json.dumps(dataclasses.asdict(shaping), sort_keys=True, default=list))
+        return cls(json.dumps(config_lib.to_dict(shaping), sort_keys=True))
 
     def bind(self, env: GaitEnv) -> Callable:
-        config = ppo.PPOConfig(**json.loads(self.layout))
+        config = config_lib.from_dict(ppo.PPOConfig, json.loads(self.layout))
         policy = ppo.make_policy(env, config)
         return lambda params, obs: policy(params[0], params[1], obs)
 
@@ -760,7 +761,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas) -> int:
     """Evaluate arguments that `_cli.check_evaluate_args` has passed (alphas: its --sweep values)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    metrics_config = metrics_lib.MetricsConfig(steady_state_start=args.steady_state)
+    metrics_config = DEFAULT_METRICS
+    if args.steady_state is None:
+        _cli.check_steady_state(parser, metrics_config.steady_state_start, args.seconds)
+    else:
+        metrics_config = dataclasses.replace(metrics_config, steady_state_start=args.steady_state)
     if args.study is not None:
         return _run_study(args, alphas, metrics_config)
     sources = _sources(args, parser)

@@ -70,6 +70,8 @@ EXO_MASS = 1.165  # kg, whole device (paper Method)
 EXO_BODY = "exo_r_cuff"
 
 FLOOR = "floor"
+DEFAULT_TIMESTEP = 1.0 / 1200.0
+"""Physics step (s) of `build_model` without `timestep`: the paper integrates at 1200 Hz."""
 
 # Foot contact spheres: (name suffix, body prefix, x range, sole side, radius) in the bone's body frame,
 # where x points forward, y up and z to the subject's right. Each sphere is placed on the lowest mesh
@@ -88,11 +90,11 @@ CONTACT_GROUPS = ("foot_l", "toes_l", "foot_r", "toes_r")
 class ModelOptions:
     """Structural and solver options of the gait model.
 
-    The defaults are the ones measured for MJX (benchmarks/README.md records each measurement).
+    The defaults are the ones measured for MJX (benchmarks/README.md records each measurement). The
+    physics step is not one of them: it is `build_model`'s `timestep`, which the env sets to its
+    `EnvConfig.sim_dt`.
     """
 
-    timestep: float = 1.0 / 1200.0
-    """Physics step (s); the paper integrates at 1200 Hz."""
     solver: str = "newton"
     """Constraint solver: newton converges in few iterations on this small (nv = 46) dense system."""
     iterations: int = 4
@@ -122,8 +124,6 @@ class ModelOptions:
     floor_size: float = 100.0
 
     def __post_init__(self):
-        if not (0.0 < self.timestep <= 0.01):
-            raise ValueError(f"timestep must be in (0, 0.01] s, got {self.timestep!r}")
         if self.solver not in _SOLVERS:
             raise ValueError(f"solver must be one of {sorted(_SOLVERS)}, got {self.solver!r}")
         if self.cone not in _CONES:
@@ -172,11 +172,15 @@ def _check_alpha(value, what: str) -> float:
     return v
 
 
-def build_spec(*, exo: bool = False, options: ModelOptions | None = None) -> mujoco.MjSpec:
+def build_spec(
+    *, exo: bool = False, options: ModelOptions | None = None, timestep: float = DEFAULT_TIMESTEP
+) -> mujoco.MjSpec:
     """The edited MjSpec at full strength (alpha is applied on the compiled model)."""
     import myo_sim
 
     options = options or ModelOptions()
+    if not (isinstance(timestep, int | float) and 0.0 < timestep <= 0.01):
+        raise ValueError(f"timestep must be in (0, 0.01] s, got {timestep!r}")
     with mujoco_warnings_logged():
         spec = myo_sim.load_spec("myolegs26")
     spec.modelname = "mjx_gait_myolegs26" + ("_exo" if exo else "")
@@ -229,7 +233,7 @@ def build_spec(*, exo: bool = False, options: ModelOptions | None = None) -> muj
         geom.gap = 0.0
 
     opt = spec.option
-    opt.timestep = options.timestep
+    opt.timestep = timestep
     opt.solver = _SOLVERS[options.solver]
     opt.iterations = options.iterations
     opt.ls_iterations = options.ls_iterations
@@ -383,20 +387,25 @@ def _add_exo(spec: mujoco.MjSpec) -> None:
 
 
 def build_model(
-    *, exo: bool = False, alpha: float | Mapping[str, float] = 1.0, **options
+    *,
+    exo: bool = False,
+    alpha: float | Mapping[str, float] = 1.0,
+    timestep: float = DEFAULT_TIMESTEP,
+    **options,
 ) -> mujoco.MjModel:
     """The native MuJoCo model that the MJX environment runs.
 
     Args:
       exo: add the right-ankle exoskeleton (`Exo_R` and its 1.165 kg).
       alpha: right-leg strength (0, 1], or a mapping muscle name -> scale for per-muscle weakness.
-      **options: fields of `ModelOptions` (timestep, iterations, ...).
+      timestep: physics step (s), in (0, 0.01]; the env passes its `EnvConfig.sim_dt`.
+      **options: fields of `ModelOptions` (iterations, solver, ...).
     Returns:
       The compiled `mujoco.MjModel` with muscle forces scaled by alpha.
     """
     model_options = _options(options)
     scale = strength_scale(alpha)
-    m = _compile(build_spec(exo=exo, options=model_options))
+    m = _compile(build_spec(exo=exo, options=model_options, timestep=timestep))
     apply_strength_np(m, scale)
     return m
 
@@ -405,7 +414,7 @@ def _options(options: Mapping) -> ModelOptions:
     allowed = {f.name for f in dataclasses.fields(ModelOptions)}
     unknown = sorted(set(options) - allowed)
     if unknown:
-        raise ValueError(f"unknown model option(s) {unknown}; allowed: {sorted(allowed)}")
+        raise ValueError(f"unknown model option(s) {unknown}; allowed: {sorted(allowed | {'timestep'})}")
     return ModelOptions(**options)
 
 

@@ -33,6 +33,57 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
 # Reserved top-level key of the params dict for the shared critic; every other key is an agent name.
 CRITIC = "critic"
 
+
+def _default_actor_hidden_sizes() -> dict[str, tuple[int, ...]]:
+    # MyoAssist's `net_arch` for the separated-network human-exo policy.
+    return {"human": (64, 64), "exo": (32, 8)}
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Architecture and initialization of the actors and the critic (`PPOConfig.network`)."""
+
+    actor_hidden_sizes: Mapping[str, tuple[int, ...]] = dataclasses.field(
+        default_factory=_default_actor_hidden_sizes
+    )
+    """Hidden layer widths per agent name (MyoAssist: human (64, 64), exo (32, 8))."""
+    critic_hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the critic (MyoAssist: (64, 64))."""
+    activation: str = "tanh"
+    """Hidden activation of every network: one of `ACTIVATIONS` (SB3/MyoAssist: tanh)."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of every actor (SB3/MyoAssist: 0)."""
+    squash_mean: bool = True
+    """tanh on the actor mean, as MyoAssist's actor heads."""
+
+    def __post_init__(self):
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation={self.activation!r}; allowed: {sorted(ACTIVATIONS)}")
+        sizes = self.actor_hidden_sizes
+        if not isinstance(sizes, Mapping) or not sizes:
+            raise ValueError(
+                f"actor_hidden_sizes={sizes!r}; must map agent names to layer widths, e.g. "
+                f"{_default_actor_hidden_sizes()}"
+            )
+        if CRITIC in sizes:
+            raise ValueError(f"actor_hidden_sizes has an agent {CRITIC!r}: that name is the shared critic's")
+        for agent, widths in sizes.items():
+            _check_widths(f"actor_hidden_sizes[{agent!r}]", widths)
+        _check_widths("critic_hidden_sizes", self.critic_hidden_sizes)
+        ok = isinstance(self.log_std_init, int | float) and not isinstance(self.log_std_init, bool)
+        if not (ok and np.isfinite(self.log_std_init)):
+            raise ValueError(f"log_std_init={self.log_std_init!r}; must be a finite number")
+        if not isinstance(self.squash_mean, bool):
+            raise ValueError(f"squash_mean={self.squash_mean!r}; must be true or false")
+
+
+def _check_widths(name: str, sizes) -> None:
+    ok = isinstance(sizes, tuple | list) and all(
+        isinstance(s, int | np.integer) and not isinstance(s, bool) and s > 0 for s in sizes
+    )
+    if not ok:
+        raise ValueError(f"{name}={sizes!r}; must be a tuple of positive ints, e.g. (64, 64)")
+
 _LOG_2PI_E = float(np.log(2.0 * np.pi * np.e))
 _LOG_2PI = float(np.log(2.0 * np.pi))
 

@@ -45,14 +45,11 @@ from mjx_gait.wrappers import wrap_for_training
 Metrics = dict[str, jax.Array]
 
 
-def _default_actor_hidden_sizes() -> dict[str, tuple[int, ...]]:
-    # MyoAssist's `net_arch` for the separated-network human-exo policy.
-    return {"human": (64, 64), "exo": (32, 8)}
-
-
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters. Defaults are the paper's (SB3 defaults where the paper is silent)."""
+    """PPO hyperparameters. Defaults are the paper's (SB3 defaults where the paper is silent).
+
+    The time limit is not one of them: it is the env's (`EnvConfig.episode_length`, see `make_ppo`)."""
 
     num_timesteps: int = 400_000_000
     """Env steps of a whole run (paper: 4e8); sets `num_iterations` and the learning-rate decay horizon."""
@@ -64,8 +61,6 @@ class PPOConfig:
     """Samples per gradient step (SB3 `batch_size`; paper: 16384, i.e. 4 minibatches of 2048 x 32)."""
     num_epochs: int = 20
     """Passes over each rollout (SB3 `n_epochs`; paper: 20)."""
-    episode_length: int = 1000
-    """Time limit in env steps, applied by brax's EpisodeWrapper (MyoAssist `custom_max_episode_steps`)."""
     action_repeat: int = 1
     """Env steps per policy step (brax EpisodeWrapper)."""
     gamma: float = 0.99
@@ -100,18 +95,8 @@ class PPOConfig:
     """Key of `state.obs` that every actor reads (the paper's shared 65-D observation)."""
     value_obs_key: str = "critic"
     """Key of `state.obs` that the centralized critic reads."""
-    actor_hidden_sizes: Mapping[str, tuple[int, ...]] = dataclasses.field(
-        default_factory=_default_actor_hidden_sizes
-    )
-    """Hidden layer widths per agent name (MyoAssist: human (64, 64), exo (32, 8))."""
-    critic_hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of the critic (MyoAssist: (64, 64))."""
-    activation: str = "tanh"
-    """Hidden activation of every network: one of networks.ACTIVATIONS (SB3/MyoAssist: tanh)."""
-    log_std_init: float = 0.0
-    """Initial log standard deviation of every actor (SB3/MyoAssist: 0)."""
-    squash_mean: bool = True
-    """tanh on the actor mean, as MyoAssist's actor heads."""
+    network: networks.NetworkConfig = dataclasses.field(default_factory=networks.NetworkConfig)
+    """Layer widths, activation and initialization of the actors and the critic."""
 
     def __post_init__(self):
         for name in (
@@ -120,7 +105,6 @@ class PPOConfig:
             "unroll_length",
             "minibatch_size",
             "num_epochs",
-            "episode_length",
             "action_repeat",
         ):
             value = getattr(self, name)
@@ -149,16 +133,9 @@ class PPOConfig:
             value = getattr(self, name)
             _require(isinstance(value, str) and value != "", f"{name}={value!r}; must be a non-empty str")
         _require(
-            self.activation in networks.ACTIVATIONS,
-            f"activation={self.activation!r}; allowed: {sorted(networks.ACTIVATIONS)}",
+            isinstance(self.network, networks.NetworkConfig),
+            f"network must be a networks.NetworkConfig, got {type(self.network).__name__}",
         )
-        _require(
-            isinstance(self.actor_hidden_sizes, Mapping) and len(self.actor_hidden_sizes) > 0,
-            f"actor_hidden_sizes={self.actor_hidden_sizes!r}; must map agent names to layer widths",
-        )
-        for agent, sizes in self.actor_hidden_sizes.items():
-            _check_widths(f"actor_hidden_sizes[{agent!r}]", sizes)
-        _check_widths("critic_hidden_sizes", self.critic_hidden_sizes)
 
     @property
     def batch_size(self) -> int:
@@ -184,13 +161,6 @@ def _require(condition: bool, message: str) -> None:
         raise ValueError(message)
 
 
-def _check_widths(name: str, sizes) -> None:
-    ok = isinstance(sizes, tuple | list) and all(
-        isinstance(s, int | np.integer) and not isinstance(s, bool) and s > 0 for s in sizes
-    )
-    _require(ok, f"{name}={sizes!r}; must be a tuple of positive ints")
-
-
 PRESETS: dict[str, PPOConfig] = {
     # The paper's settings: SB3 PPO with 32 CPU envs (MyoAssist).
     "paper": PPOConfig(),
@@ -213,9 +183,9 @@ PRESETS: dict[str, PPOConfig] = {
         minibatch_size=4096,
         num_epochs=4,
         learning_rate=3e-4,
-        log_std_init=-1.0,
         reward_scaling=10.0,
         max_grad_norm=1.0,
+        network=networks.NetworkConfig(log_std_init=-1.0),
     ),
     # Seconds on a CPU: for tests and CI.
     "tiny": PPOConfig(
@@ -224,10 +194,9 @@ PRESETS: dict[str, PPOConfig] = {
         unroll_length=16,
         minibatch_size=32,
         num_epochs=2,
-        episode_length=50,
         learning_rate=3e-3,
-        actor_hidden_sizes={"human": (16, 16), "exo": (16, 16)},
-        critic_hidden_sizes=(16, 16),
+        network=networks.NetworkConfig(actor_hidden_sizes={"human": (16, 16), "exo": (16, 16)},
+                                       critic_hidden_sizes=(16, 16)),
     ),
 }
 
@@ -328,15 +297,16 @@ def make_networks(env: Env, config: PPOConfig) -> networks.PPONetworks:
     """One actor per agent of `env.agent_actions`, sized from the env and the config."""
     layout = agent_layout(env)
     obs_sizes = _observation_sizes(env, config)
+    net = config.network
     return networks.make_ppo_networks(
         policy_obs_size=obs_sizes[config.policy_obs_key],
         value_obs_size=obs_sizes[config.value_obs_key],
         agent_action_sizes={name: idx.size for name, idx in layout.items()},
-        actor_hidden_sizes=config.actor_hidden_sizes,
-        critic_hidden_sizes=config.critic_hidden_sizes,
-        activation=config.activation,
-        log_std_init=config.log_std_init,
-        squash_mean=config.squash_mean,
+        actor_hidden_sizes=net.actor_hidden_sizes,
+        critic_hidden_sizes=net.critic_hidden_sizes,
+        activation=net.activation,
+        log_std_init=net.log_std_init,
+        squash_mean=net.squash_mean,
     )
 
 
@@ -516,9 +486,16 @@ def _global_sum(x: jax.Array, axis_name: str | None) -> jax.Array:
 
 
 def make_ppo(
-    env: Env, config: PPOConfig, randomization_fn: Callable | None = None
+    env: Env,
+    config: PPOConfig,
+    randomization_fn: Callable | None = None,
+    *,
+    episode_length: int | None = None,
 ) -> tuple[Callable[..., TrainState], Callable[..., tuple[TrainState, Metrics]]]:
     """Build `init_fn` and `update_fn` for a single-instance brax `env` (wrapped here for training).
+
+    The time limit is the env's own `config.episode_length` (a `GaitEnv`'s `EnvConfig`); an env without
+    one (a toy env) needs `episode_length`, and a different value for an env with one is a ValueError.
 
     `init_fn(rng, params=None, normalizer=None) -> TrainState`: fresh networks, with any sub-tree named in
     `params` (e.g. `{"human": ..., "critic": ...}`) replaced by the given one, and the given normalizer
@@ -534,7 +511,7 @@ def make_ppo(
     action_size = int(env.action_size)
     ppo_networks = make_networks(env, config)
     obs_sizes = _observation_sizes(env, config)
-    train_env = wrap_for_training(env, config.episode_length, config.action_repeat, randomization_fn)
+    train_env = wrap_for_training(env, episode_length, config.action_repeat, randomization_fn)
     optimizer = make_optimizer(config)
     loss_fn = make_loss_fn(ppo_networks, config)
     normalize = _make_normalize(config)
@@ -714,14 +691,19 @@ def _rollout_metrics(data: Transition, value_targets: jax.Array, axis_name: str 
 
 
 def make_train(
-    env: Env, config: PPOConfig, num_iterations: int | None = None, randomization_fn: Callable | None = None
+    env: Env,
+    config: PPOConfig,
+    num_iterations: int | None = None,
+    randomization_fn: Callable | None = None,
+    *,
+    episode_length: int | None = None,
 ) -> Callable[[jax.Array], tuple[TrainState, Metrics]]:
     """PureJaxRL-style `train(rng) -> (final state, metrics stacked over iterations)` as one `lax.scan`.
 
     `jax.jit(jax.vmap(make_train(env, config)))(seeds)` trains several seeds at once.
-    `num_iterations` defaults to `config.num_iterations`.
+    `num_iterations` defaults to `config.num_iterations`; `episode_length` as in `make_ppo`.
     """
-    init_fn, update_fn = make_ppo(env, config, randomization_fn)
+    init_fn, update_fn = make_ppo(env, config, randomization_fn, episode_length=episode_length)
     length = config.num_iterations if num_iterations is None else num_iterations
 
     def train(rng: jax.Array) -> tuple[TrainState, Metrics]:

@@ -49,20 +49,18 @@ STAGE_DEFAULTS: dict[str, tuple[float, bool]] = {
     "exo": (EXO_ALPHA, True),
 }
 """(alpha, exo) of each stage when --alpha / --exo are not given."""
-CLI_DEFAULT_STEPS = {"tiny": 2048}
-"""Env steps of a run without --steps, where not the preset's num_timesteps: the tiny preset's default
-is a ~2 minute check on 2 CPU cores (~70 env steps/s after ~90 s of compilation)."""
+CLI_DEFAULT_STEPS = _cli.CLI_DEFAULT_STEPS
 STUDY_FILE = "study.json"
 
 # Fields that decide what a transferred network computes: they must be equal in the source checkpoint.
 TRANSFER_PPO_FIELDS = (
-    "activation",
-    "squash_mean",
+    "network.activation",
+    "network.squash_mean",
     "policy_obs_key",
     "value_obs_key",
     "normalize_observations",
     "obs_clip",
-    "critic_hidden_sizes",
+    "network.critic_hidden_sizes",
 )
 TRANSFER_ENV_FIELDS = ("critic_obs",)
 
@@ -262,13 +260,17 @@ def train_stage(
         log(f"building the model and env (alpha {run.env.alpha_value}, exo {run.env.exo}, "
             f"impl {run.env.impl})")
         env = build_env(run.env)
+    # The time limit is the env config's; passed on for an env without a config (tests' toy env).
+    episode_length = run.env.episode_length
     if n_devices > 1:
         mesh = distributed.make_mesh(n_devices)
-        init_fn, update_fn = distributed.make_data_parallel_ppo(env, run.ppo, n_devices)
+        init_fn, update_fn = distributed.make_data_parallel_ppo(
+            env, run.ppo, n_devices, episode_length=episode_length
+        )
         log(f"data parallel: {run.ppo.num_envs // n_devices} envs on each of {n_devices} "
             f"{jax.default_backend()} devices")
     else:
-        init_fn, update_fn = ppo.make_ppo(env, run.ppo)
+        init_fn, update_fn = ppo.make_ppo(env, run.ppo, episode_length=episode_length)
     if metadata is None:
         # Inputs (transfer source included) are checked before anything is written.
         state = _initial_state(run, env, init_fn, log)
@@ -477,16 +479,15 @@ def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
     source = checkpoint.restore_networks(run.init_checkpoint)
     names = set(ppo.agent_layout(env)) | {networks.CRITIC}
     shared = sorted(set(source.params) & names)
-    fields = {f"ppo.{f}": getattr(run.ppo, f) for f in TRANSFER_PPO_FIELDS}
-    fields.update({f"env.{f}": getattr(run.env, f) for f in TRANSFER_ENV_FIELDS})
-    fields.update(
-        {
-            f"ppo.actor_hidden_sizes.{a}": run.ppo.actor_hidden_sizes.get(a)
-            for a in shared
-            if a in run.ppo.actor_hidden_sizes
-        }
-    )
-    stored = {name: _get_dotted(config_lib.to_dict(source.run_config), name) for name in fields}
+    actors = run.ppo.network.actor_hidden_sizes
+    checked = [
+        *(f"ppo.{f}" for f in TRANSFER_PPO_FIELDS),
+        *(f"env.{f}" for f in TRANSFER_ENV_FIELDS),
+        *(f"ppo.network.actor_hidden_sizes.{a}" for a in shared if a in actors),
+    ]
+    requested, source_config = config_lib.to_dict(run), config_lib.to_dict(source.run_config)
+    fields = {name: _get_dotted(requested, name) for name in checked}
+    stored = {name: _get_dotted(source_config, name) for name in checked}
     differences = config_lib.config_differences(stored, fields)
     if differences:
         raise RunError(
@@ -598,11 +599,19 @@ build_parser = _cli.train_parser
 
 
 def _apply_overrides(base: dict, overrides: Sequence[tuple[str, object]], flag: str) -> dict:
+    """`base` with each (dotted name, value) of `flag` (--ppo, --env) set; RunError for a field it lacks."""
     out = json.loads(json.dumps(base))
+    section = flag.lstrip("-")  # the RunConfig field that `flag` sets
     for name, value in overrides:
         tree, parts = out, name.split(".")
         for i, part in enumerate(parts):
             if not isinstance(tree, dict) or part not in tree:
+                moved = config_lib.MOVED_FIELDS.get(f"{section}.{name}")
+                if moved is not None:
+                    where, _, field = moved.partition(".")
+                    raise RunError(
+                        f"{flag} {name}: that field is now {moved}; set it with --{where} {field}=VALUE"
+                    )
                 where = ".".join(parts[:i]) or "the config"
                 known = sorted(tree) if isinstance(tree, dict) else []
                 raise RunError(f"{flag} {name}: no field {part!r} in {where}; fields: {known}")
@@ -622,8 +631,6 @@ def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
         # Keep the preset's number of minibatches (as Brax's num_minibatches), not its minibatch size.
         samples = args.num_envs * preset.unroll_length
         changes.update(num_envs=args.num_envs, minibatch_size=max(samples // preset.num_minibatches, 1))
-    if args.episode_length is not None:
-        changes["episode_length"] = args.episode_length
     base = config_lib.to_dict(dataclasses.replace(preset, **changes))
     try:
         return config_lib.from_dict(ppo.PPOConfig, _apply_overrides(base, args.ppo, "--ppo"))
@@ -632,9 +639,12 @@ def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
 
 
 def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> RunConfig:
+    episode_length = args.episode_length
+    if episode_length is None:
+        episode_length = config_lib.PRESET_EPISODE_LENGTHS[args.preset]
     try:
         env_config = EnvConfig(
-            exo=exo, alpha=alpha, impl=resolve_impl(args.impl), episode_length=ppo_config.episode_length
+            exo=exo, alpha=alpha, impl=resolve_impl(args.impl), episode_length=episode_length
         )
         env_dict = _apply_overrides(config_lib.to_dict(env_config), args.env, "--env")
         env_config = config_lib.from_dict(EnvConfig, env_dict)
@@ -642,6 +652,11 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
         if isinstance(exc, RunError):
             raise
         raise RunError(f"invalid env config: {exc}") from exc
+    if args.episode_length is not None and env_config.episode_length != args.episode_length:
+        raise RunError(
+            f"--episode-length {args.episode_length} and --env episode_length={env_config.episode_length} "
+            f"differ; give one of them"
+        )
     if env_config.reference is not None:
         try:  # a bad file fails here, not after the model compiles
             reference.load_reference(env_config.reference)

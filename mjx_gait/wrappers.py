@@ -10,6 +10,7 @@ are sized for the batch. `FinalObservationWrapper` keeps the observation an epis
 from __future__ import annotations
 
 import contextlib
+import numbers
 from collections.abc import Callable
 
 import jax
@@ -112,6 +113,27 @@ class FinalObservationWrapper(Wrapper):
         return state.replace(info={**state.info, "final_obs": state.obs})
 
 
+def episode_length_of(env: Env, episode_length: int | None = None) -> int:
+    """The time limit to wrap `env` with: its own `config.episode_length` (a GaitEnv's EnvConfig), or
+    `episode_length` for an env without one. Both, with different values, is an error: the env config
+    is the one source, so the env cannot be stepped with a limit its config does not state."""
+    own = getattr(getattr(env.unwrapped, "config", None), "episode_length", None)
+    if own is None:
+        if episode_length is None:
+            raise ValueError(
+                f"{type(env.unwrapped).__name__} has no config.episode_length: pass episode_length"
+            )
+        own = episode_length
+    elif episode_length is not None and episode_length != own:
+        raise ValueError(
+            f"episode_length={episode_length!r}, but the env's config.episode_length is {own}: the time "
+            f"limit is the env config's, so build the env with episode_length={episode_length!r} instead"
+        )
+    if isinstance(own, bool) or not isinstance(own, numbers.Integral) or own < 1:
+        raise ValueError(f"episode_length={own!r}; must be an int >= 1")
+    return int(own)
+
+
 def wrap_for_training(
     env: Env,
     episode_length: int | None = None,
@@ -122,8 +144,10 @@ def wrap_for_training(
 ) -> Wrapper:
     """Vmap (or per-env model randomization) -> Episode -> FinalObservation -> AutoReset (warp-safe).
 
-    episode_length defaults to `env.config.episode_length`; `alphas` [num_envs] gives env i the right-leg
-    strength alphas[i] (a GaitEnv's `strength_randomization`), instead of a brax `randomization_fn`."""
+    The time limit is `episode_length_of(env, episode_length)`; `alphas` [num_envs] gives env i the
+    right-leg strength alphas[i] (a GaitEnv's `strength_randomization`), instead of a brax
+    `randomization_fn`."""
+    episode_length = episode_length_of(env, episode_length)
     if alphas is not None:
         if randomization_fn is not None:
             raise ValueError("pass alphas or randomization_fn, not both")
@@ -132,9 +156,7 @@ def wrap_for_training(
         wrapped = VmapWrapper(env)
     else:
         wrapped = DomainRandomizationVmapWrapper(env, randomization_fn)
-    wrapped = brax_training.EpisodeWrapper(
-        wrapped, episode_length or env.config.episode_length, action_repeat
-    )
+    wrapped = brax_training.EpisodeWrapper(wrapped, episode_length, action_repeat)
     return AutoResetWrapper(FinalObservationWrapper(wrapped))
 
 
@@ -143,6 +165,7 @@ __all__ = [
     "DomainRandomizationVmapWrapper",
     "FinalObservationWrapper",
     "VmapWrapper",
+    "episode_length_of",
     "map_per_env",
     "where_done",
     "wrap_for_training",

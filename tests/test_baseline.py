@@ -1,6 +1,7 @@
 """The committed walking-baseline checkpoint (results/baseline, trained on a GPU) loads on the CPU."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import jax
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from mjx_gait import checkpoint, ppo
+from mjx_gait import config as config_lib
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 BASELINE = RESULTS / "baseline"
@@ -20,6 +22,9 @@ def test_committed_baseline_restores_on_this_host_and_acts():
 
     stored = checkpoint.restore_networks(BASELINE)  # verifies the stored checksums
     run = stored.run_config
+    # Stored in the layout before issue 15 (tests/test_config.py): read into today's with the same values.
+    assert run == config_lib.run_config_from_dict(json.loads((BASELINE / "run_config.json").read_text()))
+    assert run.env.episode_length == 1000 and run.ppo.network.log_std_init == -1.0
     assert run.stage == "baseline" and run.env.alpha_value == 1.0 and not run.env.exo
     assert not run.checkpoint_env_state  # compact: it travels and fits in git
     assert stored.metadata["env_state"] is False

@@ -60,7 +60,7 @@ def runs(tmp_path_factory):
 
 def test_round_trip_restores_identical_pytree(tmp_path):
     env = ToyReachEnv(exo=True)
-    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO)
+    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO, episode_length=TOY_RUN.env.episode_length)
     # One update, so Adam's moments, the normalizer and the env state are all non-trivial.
     state, _ = update_fn(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))))
     config = config_lib.to_dict(TOY_RUN)
@@ -209,7 +209,7 @@ def test_transfer_copies_human_critic_normalizer_and_adds_fresh_exo(runs, tmp_pa
         for m in messages
     ), messages
     # One iteration later the transferred networks moved from their source, so check the start instead:
-    init_fn, _ = ppo.make_ppo(env, exo_run.ppo)
+    init_fn, _ = ppo.make_ppo(env, exo_run.ppo, episode_length=exo_run.env.episode_length)
     fresh = init_fn(jax.random.PRNGKey(exo_run.seed))
     source = checkpoint.restore_networks(straight.run_dir)
     started = init_fn(
@@ -250,8 +250,9 @@ def test_transfer_with_another_critic_input_size_is_a_clear_error(runs, tmp_path
         train.train_stage(
             exo_run, tmp_path / "exo", env=_WiderCritic(exo=True), progress=False, log=lambda _: None
         )
-    built_differently = dataclasses.replace(exo_run, ppo=dataclasses.replace(TOY_PPO, activation="relu"))
-    with pytest.raises(train.RunError, match=r"ppo.activation: stored 'tanh', this run 'relu'"):
+    relu = dataclasses.replace(TOY_PPO.network, activation="relu")
+    built_differently = dataclasses.replace(exo_run, ppo=dataclasses.replace(TOY_PPO, network=relu))
+    with pytest.raises(train.RunError, match=r"ppo.network.activation: stored 'tanh', this run 'relu'"):
         train.train_stage(
             built_differently,
             tmp_path / "relu",
@@ -281,7 +282,7 @@ def test_resolve_checkpoint(runs, tmp_path):
 
 def _one_update_state(exo: bool = True):
     env = ToyReachEnv(exo=exo)
-    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO)
+    init_fn, update_fn = ppo.make_ppo(env, TOY_PPO, episode_length=TOY_RUN.env.episode_length)
     state, _ = update_fn(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))))
     return init_fn, state
 

@@ -38,10 +38,34 @@ def _python(args, cwd, extra_env=None, timeout=300) -> tuple[subprocess.Complete
 def test_cli_names_match_the_library():
     assert _cli.STAGES == config.STAGES
     assert _cli.IMPLS == env_lib.IMPLS
-    assert _cli.PRESETS == tuple(sorted(ppo.PRESETS))
+    assert _cli.PRESETS == tuple(sorted(ppo.PRESETS)) == tuple(sorted(config.PRESET_EPISODE_LENGTHS))
     assert _cli.POLICIES == tuple(sorted(ev.POLICIES))
-    assert _cli.STEADY_STATE_START == metrics.MetricsConfig().steady_state_start
     assert ev.parse_sweep is _cli.parse_sweep and train.build_parser is _cli.train_parser
+
+
+def test_cli_defaults_are_read_from_the_dataclasses():
+    defaults = config.RunConfig()
+    args = _cli.train_parser().parse_args([])
+    assert (args.stage, args.seed, args.checkpoint_every, args.keep_checkpoints) == (
+        defaults.stage, defaults.seed, defaults.checkpoint_every, defaults.keep_checkpoints
+    )
+    assert args.full_checkpoints == defaults.checkpoint_env_state
+    assert ppo.PRESETS[args.preset] == defaults.ppo
+    # evaluate: None until the heavy side reads metrics.MetricsConfig.
+    args = _cli.evaluate_parser().parse_args(["--policy", "zero", "--output-dir", "out"])
+    assert args.steady_state is None
+
+
+def test_evaluate_steady_state_defaults_to_the_metrics_config(tmp_path, monkeypatch, capsys):
+    seen = []
+    monkeypatch.setattr(ev, "_sources", lambda args, parser: [])
+    monkeypatch.setattr(ev, "write_results", lambda *a, **k: seen.append(a) or {})
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: pytest.fail("no source, no evaluation"))
+    assert ev.DEFAULT_METRICS == metrics.MetricsConfig()
+    monkeypatch.setattr(ev, "DEFAULT_METRICS", metrics.MetricsConfig(steady_state_start=1.5))
+    code, text = _exit(ev.main, ["--policy", "zero", "--seconds", "1", "--output-dir", str(tmp_path)], capsys)
+    assert code == 2 and "--steady-state 1.5: must be >= 0 and below --seconds 1.0" in text
+    assert ev.main(["--policy", "zero", "--seconds", "2", "--output-dir", str(tmp_path)]) == 0
 
 
 @pytest.mark.parametrize(
@@ -259,11 +283,15 @@ def test_evaluate_uses_the_compilation_cache(tmp_path):
         (["--ppo", "num_epochs=2.5"], "invalid PPO config: num_epochs=2.5: expected integer, got number"),
         (["--ppo", "anneal_learning_rate=1"], "anneal_learning_rate=1: expected true or false, got integer"),
         (["--ppo", "max_grad_norm=big"], "max_grad_norm='big': expected number or null, got string"),
-        (["--ppo", "critic_hidden_sizes=64"], "critic_hidden_sizes=64: expected [integer, ...], got integer"),
         (
-            ["--ppo", 'actor_hidden_sizes={"human": [64, "x"]}'],
-            "actor_hidden_sizes.human[1]='x': expected integer",
+            ["--ppo", "network.critic_hidden_sizes=64"],
+            "network.critic_hidden_sizes=64: expected [integer, ...], got integer",
         ),
+        (
+            ["--ppo", 'network.actor_hidden_sizes={"human": [64, "x"]}'],
+            "network.actor_hidden_sizes.human[1]='x': expected integer",
+        ),
+        (["--ppo", "network=3"], "network=3: expected NetworkConfig object, got integer"),
     ],
 )
 def test_override_types_are_named(argv, fragment, tmp_path, capsys):
@@ -281,11 +309,12 @@ def test_overrides_of_the_right_type_are_accepted():
     assert cfg.target_speed == 1
     assert cfg.episode_length == 300 and isinstance(cfg.episode_length, int)
     assert cfg.alpha == (("soleus_r", 0.5),)
+    tiny = config.to_dict(ppo.PRESETS["tiny"])
     ppo_cfg = config.from_dict(
         ppo.PPOConfig,
-        {**config.to_dict(ppo.PRESETS["tiny"]), "max_grad_norm": None, "critic_hidden_sizes": [8]},
+        {**tiny, "max_grad_norm": None, "network": {**tiny["network"], "critic_hidden_sizes": [8]}},
     )
-    assert ppo_cfg.max_grad_norm is None and ppo_cfg.critic_hidden_sizes == (8,)
+    assert ppo_cfg.max_grad_norm is None and ppo_cfg.network.critic_hidden_sizes == (8,)
 
 
 def test_resume_into_an_empty_folder_says_it_starts_a_new_run(tmp_path, capsys, monkeypatch):

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 from mjx_gait import env as env_lib
 
 n = int(sys.argv[2])
-env = env_lib.wrap_for_training(mjx_gait.make_env(exo=True), episode_length=20)
+env = env_lib.wrap_for_training(mjx_gait.make_env(exo=True, episode_length=20))
 state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
 t0 = np.asarray(state.pipeline_state.time)
 step = jax.jit(env.step)
@@ -57,8 +57,8 @@ from mjx_gait import ppo
 
 n = int(sys.argv[2])
 config = dataclasses.replace(ppo.PRESETS["tiny"], num_envs=n, unroll_length=8, minibatch_size=4 * n,
-                             num_epochs=1, episode_length=20)
-init_fn, update_fn = ppo.make_ppo(mjx_gait.make_env(exo=True), config)
+                             num_epochs=1)
+init_fn, update_fn = ppo.make_ppo(mjx_gait.make_env(exo=True, episode_length=20), config)
 state, metrics = update_fn(init_fn(jax.random.key(0)))
 print(json.dumps({
     "iteration": int(state.iteration),

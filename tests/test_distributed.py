@@ -44,7 +44,7 @@ _SCRIPT = textwrap.dedent(
     from mjx_gait import checkpoint, distributed, ppo
 
     config = dataclasses.replace(ppo.PRESETS["tiny"], minibatch_size=128)
-    init_fn, update_fn = distributed.make_data_parallel_ppo(ToyReachEnv(exo=True), config)
+    init_fn, update_fn = distributed.make_data_parallel_ppo(ToyReachEnv(exo=True), config, episode_length=50)
     # As train.py does: strong types, so that a fresh and a restored state compile the same update.
     state = distributed.shard_state(
         checkpoint.strong_types(init_fn(jax.random.PRNGKey(int(seed)))), distributed.make_mesh()
@@ -144,7 +144,9 @@ def _reports(launched: list[tuple[subprocess.Popen, Path, Path]], timeout_s: flo
 @functools.cache
 def _single_device_run() -> dict:
     """The reference: `n_devices=1`, i.e. `ppo.make_ppo`'s pair, in this process."""
-    init_fn, update_fn = distributed.make_data_parallel_ppo(ToyReachEnv(exo=True), CONFIG, n_devices=1)
+    init_fn, update_fn = distributed.make_data_parallel_ppo(
+        ToyReachEnv(exo=True), CONFIG, n_devices=1, episode_length=50
+    )
     state = checkpoint.strong_types(init_fn(jax.random.PRNGKey(SEED)))
     history = []
     for _ in range(ITERATIONS):

@@ -158,6 +158,24 @@ def test_config_validation():
         env_lib.GaitEnv.strength_randomization(object.__new__(env_lib.GaitEnv), [1.0, 0.0])
 
 
+def test_the_model_steps_at_sim_dt(exo_env, monkeypatch):
+    assert exo_env.mj_model.opt.timestep == exo_env.config.sim_dt == model_lib.DEFAULT_TIMESTEP
+    assert "timestep" not in dataclasses.asdict(exo_env.config.model)
+    built = {}
+
+    class Built(Exception):
+        pass
+
+    def build_model(**kwargs):
+        built.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(model_lib, "build_model", build_model)
+    with pytest.raises(Built):
+        env_lib.GaitEnv(env_lib.EnvConfig(sim_dt=1 / 600, model=model_lib.ModelOptions(iterations=2)))
+    assert built["timestep"] == 1 / 600 and built["iterations"] == 2
+
+
 def test_muscle_order_matches_actuators(exo_env):
     names = [exo_env.mj_model.actuator(i).name for i in range(26)]
     assert tuple(names) == model_lib.MUSCLES

@@ -1,5 +1,7 @@
 """Model facts: muscles, exoskeleton, weakness scaling and contacts of `mjx_gait.model`."""
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -95,6 +97,17 @@ def test_bad_muscle_name_rejected():
         model_lib.strength_scale({"soleus_x": 0.5})
     with pytest.raises(ValueError, match="unknown model option"):
         build_model(timestpe=0.001)
+
+
+def test_the_physics_step_is_an_argument_not_a_model_option(plain):
+    # One source: the env's EnvConfig.sim_dt is passed as build_model's timestep (ModelOptions has none).
+    assert "timestep" not in {f.name for f in dataclasses.fields(model_lib.ModelOptions)}
+    with pytest.raises(TypeError, match="timestep"):
+        model_lib.ModelOptions(timestep=0.001)
+    assert plain.opt.timestep == model_lib.DEFAULT_TIMESTEP
+    assert build_model(timestep=1 / 600).opt.timestep == pytest.approx(1 / 600)
+    with pytest.raises(ValueError, match=r"timestep must be in \(0, 0.01\] s, got 0.02"):
+        build_model(timestep=0.02)
 
 
 def test_contacts_are_fitted_spheres(plain):

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 
 import jax
 import jax.numpy as jnp
@@ -16,10 +17,11 @@ import pytest
 from brax.training.acme import running_statistics
 from toy_env import ToyReachEnv
 
-from mjx_gait import losses, ppo
+from mjx_gait import losses, networks, ppo, wrappers
 from mjx_gait.networks import gaussian_log_prob
 
 TINY = ppo.PRESETS["tiny"]
+TOY_EPISODE = 50  # the toy env has no config: its time limit is passed in (near-optimal return ~45)
 
 
 def _gae_reference(rewards, values, bootstrap, terminations, truncations, truncation_values, gamma, lam):
@@ -202,18 +204,93 @@ def test_actors_get_gradients_only_from_their_own_ratio_with_shared_advantages()
         ({"max_grad_norm": -1.0}, r"max_grad_norm=-1.0; must be > 0 or None"),
         ({"entropy_coef": -0.01}, r"entropy_coef=-0.01; must be >= 0"),
         ({"minibatch_size": 48}, r"minibatch_size=48 must divide num_envs \* unroll_length = 8 \* 16 = 128"),
-        ({"activation": "sigmoid"}, r"activation='sigmoid'; allowed: \["),
-        (
-            {"critic_hidden_sizes": (16, 0)},
-            r"critic_hidden_sizes=\(16, 0\); must be a tuple of positive ints",
-        ),
-        ({"actor_hidden_sizes": {"human": (8, -1)}}, r"actor_hidden_sizes\['human'\]=\(8, -1\)"),
         ({"policy_obs_key": ""}, r"policy_obs_key=''"),
+        ({"network": {"activation": "relu"}}, r"network must be a networks.NetworkConfig, got dict"),
     ],
 )
 def test_config_validation_names_the_bad_value(overrides, fragment):
     with pytest.raises(ValueError, match=fragment):
         dataclasses.replace(TINY, **overrides)
+
+
+@pytest.mark.parametrize(
+    "overrides, fragment",
+    [
+        (
+            {"activation": "sigmoid"},
+            r"activation='sigmoid'; allowed: \['elu', 'gelu', 'relu', 'swish', 'tanh'\]",
+        ),
+        (
+            {"critic_hidden_sizes": (16, 0)},
+            r"critic_hidden_sizes=\(16, 0\); must be a tuple of positive ints, e.g. \(64, 64\)",
+        ),
+        ({"critic_hidden_sizes": 64}, r"critic_hidden_sizes=64; must be a tuple of positive ints"),
+        (
+            {"actor_hidden_sizes": {"human": (8, -1)}},
+            r"actor_hidden_sizes\['human'\]=\(8, -1\); must be a tuple of positive ints",
+        ),
+        ({"actor_hidden_sizes": {"human": (8, True)}}, r"actor_hidden_sizes\['human'\]=\(8, True\)"),
+        (
+            {"actor_hidden_sizes": {}},
+            r"actor_hidden_sizes=\{\}; must map agent names to layer widths, e.g. \{'human'",
+        ),
+        (
+            {"actor_hidden_sizes": {"human": (8,), "critic": (8,)}},
+            r"agent 'critic': that name is the shared critic's",
+        ),
+        ({"log_std_init": float("nan")}, r"log_std_init=nan; must be a finite number"),
+        ({"log_std_init": "low"}, r"log_std_init='low'; must be a finite number"),
+        ({"squash_mean": 1}, r"squash_mean=1; must be true or false"),
+    ],
+)
+def test_network_config_validation_names_the_bad_value_and_what_is_allowed(overrides, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        networks.NetworkConfig(**overrides)
+    with pytest.raises(ValueError, match=fragment):
+        dataclasses.replace(TINY.network, **overrides)
+
+
+def test_network_config_is_frozen_and_nested_in_ppo():
+    net = networks.NetworkConfig()
+    assert net.actor_hidden_sizes == {"human": (64, 64), "exo": (32, 8)}
+    assert net.critic_hidden_sizes == (64, 64)
+    assert ppo.PPOConfig().network == net
+    assert ppo.PRESETS["walk"].network == networks.NetworkConfig(log_std_init=-1.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        net.activation = "relu"
+    for name in ("actor_hidden_sizes", "critic_hidden_sizes", "activation", "log_std_init", "squash_mean"):
+        assert not hasattr(TINY, name), name
+    # Built from the nested config: the tiny preset's 16-wide layers.
+    nets = ppo.make_networks(ToyReachEnv(exo=True), TINY)
+    params = nets.init(jax.random.PRNGKey(0))
+    assert params["human"]["params"]["mlp"]["hidden_0"]["kernel"].shape == (4, 16)
+    assert params["critic"]["params"]["mlp"]["hidden_1"]["kernel"].shape == (16, 16)
+
+
+def test_the_time_limit_has_one_source():
+    """PPO has no episode_length of its own: it takes the env config's, or the caller's for an env
+    without a config; a different one for an env with a config is refused."""
+    assert "episode_length" not in {f.name for f in dataclasses.fields(ppo.PPOConfig)}
+    with pytest.raises(TypeError, match="episode_length"):
+        ppo.PPOConfig(episode_length=50)
+    toy = ToyReachEnv(exo=True)
+    with pytest.raises(ValueError, match="ToyReachEnv has no config.episode_length: pass episode_length"):
+        ppo.make_ppo(toy, TINY)
+
+    class Configured(ToyReachEnv):
+        config = types.SimpleNamespace(episode_length=7)  # as a GaitEnv's EnvConfig
+
+    env = Configured(exo=True)
+    assert wrappers.episode_length_of(env) == wrappers.episode_length_of(env, 7) == 7
+    with pytest.raises(ValueError, match=r"episode_length=20, but the env's config.episode_length is 7"):
+        ppo.make_ppo(env, TINY, episode_length=20)
+    with pytest.raises(ValueError, match=r"episode_length=20, but the env's config.episode_length is 7"):
+        wrappers.wrap_for_training(env, 20)
+    # The wrapped env truncates at the config's 7 steps.
+    init_fn, update_fn = ppo.make_ppo(env, TINY)
+    state, metrics = jax.jit(update_fn)(init_fn(jax.random.PRNGKey(0)))
+    assert int(state.env_state.info["steps"].max()) <= 7
+    assert float(metrics["rollout/truncation_rate"]) > 0
 
 
 def test_presets():
@@ -253,7 +330,7 @@ def _returns(metrics) -> np.ndarray:
 
 def test_two_agents_learn_toy_env_and_vmap_over_seeds():
     config = dataclasses.replace(TINY, num_envs=16, minibatch_size=64)
-    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config, episode_length=TOY_EPISODE)
     states = jax.vmap(init_fn)(jax.random.split(jax.random.PRNGKey(0), 2))
     update = jax.jit(jax.vmap(update_fn))
     history = []
@@ -298,7 +375,9 @@ def _equal(a, b) -> bool:
 @pytest.fixture(scope="module")
 def human_only_run():
     """Stage-1 analogue: the human alone on the toy env, 40 iterations in one compiled `make_train` scan."""
-    train = jax.jit(ppo.make_train(ToyReachEnv(exo=False), TINY, num_iterations=40))
+    train = jax.jit(
+        ppo.make_train(ToyReachEnv(exo=False), TINY, num_iterations=40, episode_length=TOY_EPISODE)
+    )
     state, metrics = train(jax.random.PRNGKey(3))
     return state, np.asarray(metrics["episode/return"]), jax.tree.map(lambda x: x[-1], metrics)
 
@@ -315,7 +394,7 @@ def test_single_agent_learns_toy_env(human_only_run):
 def test_transfer_init_keeps_given_networks_and_adds_fresh_exo(human_only_run):
     stage1, _, _ = human_only_run
     env = ToyReachEnv(exo=True)
-    init_fn, _ = ppo.make_ppo(env, TINY)
+    init_fn, _ = ppo.make_ppo(env, TINY, episode_length=TOY_EPISODE)
     rng = jax.random.PRNGKey(7)
     fresh = init_fn(rng)
     transferred = init_fn(
@@ -352,7 +431,7 @@ def test_transfer_init_keeps_given_networks_and_adds_fresh_exo(human_only_run):
 
 def test_transfer_init_rejects_mismatched_shapes():
     env = ToyReachEnv(exo=True)
-    init_fn, _ = ppo.make_ppo(env, TINY)
+    init_fn, _ = ppo.make_ppo(env, TINY, episode_length=TOY_EPISODE)
     rng = jax.random.PRNGKey(0)
     # The critic reads 8 inputs; an actor's params read 4.
     wrong_input = ppo.make_networks(env, dataclasses.replace(TINY, policy_obs_key="critic")).init(rng)
@@ -380,7 +459,7 @@ _DATA_PARALLEL_SCRIPT = textwrap.dedent(
 
     # One minibatch per epoch, so 1 and 2 devices see the same global minibatch.
     config = dataclasses.replace(ppo.PRESETS["tiny"], minibatch_size=128)
-    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config, episode_length=50)
     mesh = jax.make_mesh((2,), ("d",))
     specs = ppo.TrainState(params=P(), opt_state=P(), normalizer=P(), env_state=P("d"), rng=P(),
                            iteration=P(), env_steps=P())

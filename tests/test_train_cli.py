@@ -86,8 +86,23 @@ def test_help_mentions_every_flag(capsys):
         (["--env", "reward.qpos=-1"], "reward weight qpos must be >= 0, got -1"),
         (
             ["--episode-length", "20", "--env", "episode_length=30"],
-            "env.episode_length=30 and ppo.episode_length=20",
+            "--episode-length 20 and --env episode_length=30 differ; give one of them",
         ),
+        (
+            ["--ppo", "episode_length=20"],
+            "--ppo episode_length: that field is now env.episode_length; set it with "
+            "--env episode_length=VALUE",
+        ),
+        (
+            ["--ppo", "critic_hidden_sizes=[8]"],
+            "--ppo critic_hidden_sizes: that field is now ppo.network.critic_hidden_sizes; set it with "
+            "--ppo network.critic_hidden_sizes=VALUE",
+        ),
+        (
+            ["--env", "model.timestep=0.001"],
+            "--env model.timestep: that field is now env.sim_dt; set it with --env sim_dt=VALUE",
+        ),
+        (["--ppo", 'network.activation="sigmoid"'], "activation='sigmoid'; allowed: ['elu', 'gelu', 'relu'"),
         (["--resume", "--overwrite"], "--resume and --overwrite exclude each other"),
         (["--study", "--alpha", "0.5"], "--study runs every stage itself; it takes no --alpha"),
         (["--transfer-steps", "100"], "--transfer-steps only applies to --study"),
@@ -243,11 +258,11 @@ def test_failed_transfer_or_resume_changes_nothing_on_disk(toy_env, capsys, tmp_
     # A transfer that cannot work (networks built differently) fails before the run folder exists,
     # so the same command fails the same way again instead of meeting a stub run.
     exo = tmp_path / "exo"
-    argv = [*FAST, "--stage", "exo", "--init-checkpoint", str(base), "--ppo", "activation=\"relu\"",
+    argv = [*FAST, "--stage", "exo", "--init-checkpoint", str(base), "--ppo", "network.activation=\"relu\"",
             "--output-dir", str(exo)]
     for _ in range(2):
         code, text = _exit_code(argv, capsys)
-        assert code == 2 and "ppo.activation: stored 'tanh', this run 'relu'" in text
+        assert code == 2 and "ppo.network.activation: stored 'tanh', this run 'relu'" in text
         assert not exo.exists()
     # A refused resume leaves the stored run config byte for byte.
     stored = (base / checkpoint.RUN_CONFIG).read_bytes()

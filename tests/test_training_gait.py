@@ -38,7 +38,7 @@ GAIT_PPO = dataclasses.replace(
 )
 RUN = RunConfig(
     stage="exo",
-    env=EnvConfig(exo=True, alpha=0.5, episode_length=GAIT_PPO.episode_length),
+    env=EnvConfig(exo=True, alpha=0.5, episode_length=50),
     ppo=GAIT_PPO,
     checkpoint_every=RESUME_FROM,
     keep_checkpoints=5,

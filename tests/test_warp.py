@@ -24,9 +24,9 @@ def test_warp_float32_matches_native():
 
 
 def test_warp_env_batches_and_auto_resets():
-    env = env_lib.make_env(exo=True, impl="warp")
+    env = env_lib.make_env(exo=True, impl="warp", episode_length=3)
     assert env.impl == "warp" and env.max_contacts == 8 and env.max_constraint_rows == 72
-    wrapped = env_lib.wrap_for_training(env, episode_length=3)
+    wrapped = env_lib.wrap_for_training(env)
     batch = 4
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
     data = state.pipeline_state
