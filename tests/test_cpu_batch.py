@@ -41,8 +41,8 @@ from mjx_gait import ppo
 
 n = int(sys.argv[2])
 config = dataclasses.replace(ppo.PRESETS["tiny"], num_envs=n, unroll_length=8, minibatch_size=4 * n,
-                             num_epochs=1, episode_length=20)
-init_fn, update_fn = ppo.make_ppo(mjx_gait.make_env(exo=True), config)
+                             num_epochs=1)
+init_fn, update_fn = ppo.make_ppo(mjx_gait.make_env(exo=True, episode_length=20), config)
 state, metrics = update_fn(init_fn(jax.random.key(0)))
 print(json.dumps({
     "iteration": int(state.iteration),
