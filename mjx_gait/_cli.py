@@ -28,6 +28,11 @@ STEADY_STATE_START = 2.0
 EXIT_TIME_BUDGET = 3
 """Exit status of a training run stopped by --max-minutes before its end (a checkpoint was written)."""
 
+FULL_CHECKPOINTS_WARP = (
+    "--full-checkpoints with impl warp and --alphas/--seeds: the members' envs share one MJX-Warp contact "
+    "buffer, which one member's checkpoint cannot hold; use compact checkpoints or --impl jax"
+)
+
 RESULT_FILES = ("results.json", "conditions.json", "per_env.npz", "table1.md", "table1.csv")
 RESULT_PATTERNS = ("fig[0-9]_*.png", "alpha_sweep.png", "video_*.mp4", "video_*.gif")
 """What `evaluate.write_results` writes into a folder (figures and videos by pattern)."""
@@ -85,6 +90,25 @@ def alpha(text: str) -> float:
     return value
 
 
+def alpha_list(text: str) -> list[float]:
+    """`--alphas`: comma-separated strengths in (0, 1], each condition once (at two decimals, which name
+    its run directories and evaluation labels)."""
+    parts = [p.strip() for p in text.split(",")]
+    if not any(parts):
+        raise argparse.ArgumentTypeError(f"{text!r} lists no alpha: give e.g. 0.75,0.5,0.25")
+    if "" in parts:
+        raise argparse.ArgumentTypeError(f"{text!r} has an empty entry: give e.g. 0.75,0.5,0.25")
+    values = [alpha(p) for p in parts]
+    for i, value in enumerate(values):
+        for j in range(i):
+            if f"{values[j]:.2f}" == f"{value:.2f}":
+                raise argparse.ArgumentTypeError(
+                    f"{text!r} gives alpha {values[j]:.2f} twice ({parts[j]} and {parts[i]}); list each "
+                    f"condition once, distinct at two decimals"
+                )
+    return values
+
+
 def override(text: str) -> tuple[str, object]:
     name, sep, raw = text.partition("=")
     if not sep or not name:
@@ -121,6 +145,17 @@ def train_parser() -> argparse.ArgumentParser:
         type=alpha,
         default=None,
         help="right-leg muscle strength in (0, 1] (default: 1.0 for baseline, 0.5 for weakness and exo)",
+    )
+    stage.add_argument(
+        "--alphas",
+        type=alpha_list,
+        default=None,
+        metavar="A,B,...",
+        help="train these right-leg strengths together in one program (e.g. 0.75,0.5,0.25): one policy per "
+        "condition and seed (see --seeds), all from --init-checkpoint, each member into "
+        "<output-dir>/<stage>_<alpha>_seed<seed>, an ordinary run directory. --resume, --max-minutes and "
+        "signals work as for one run. Not with --study, --devices N > 1, nor --full-checkpoints under impl "
+        "warp",
     )
     stage.add_argument(
         "--exo",
@@ -183,6 +218,14 @@ def train_parser() -> argparse.ArgumentParser:
         "--seed", type=non_negative_int, default=0, help="random seed, >= 0 (default: %(default)s)"
     )
     training.add_argument(
+        "--seeds",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="train N seeds (--seed, --seed + 1, ...) of each condition together in one program, as "
+        "--alphas does (default with --alphas: 1); without --alphas, of the stage's alpha",
+    )
+    training.add_argument(
         "--impl",
         choices=IMPLS + ("auto",),
         default="auto",
@@ -220,7 +263,8 @@ def train_parser() -> argparse.ArgumentParser:
         "--output-dir",
         metavar="DIR",
         default=None,
-        help="run directory (default: runs/<stage>[_<alpha>], or runs/study with --study)",
+        help="run directory (default: runs/<stage>[_<alpha>], or runs/study with --study); with --alphas or "
+        "--seeds, the folder of the members' run directories (default: runs)",
     )
     output.add_argument(
         "--checkpoint-every",
@@ -277,6 +321,8 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
                 ("--alpha", args.alpha is not None),
                 ("--exo/--no-exo", args.exo is not None),
                 ("--init-checkpoint", args.init_checkpoint is not None),
+                ("--alphas", args.alphas is not None),
+                ("--seeds", args.seeds is not None),
             )
             if value
         ]
@@ -285,6 +331,8 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         return
     if args.transfer_steps is not None:
         parser.error("--transfer-steps only applies to --study; give the stage's length with --steps")
+    if args.alphas is not None or args.seeds is not None:
+        _check_batched_args(parser, args)
     if args.stage != "baseline" and args.init_checkpoint is None:
         source = "the baseline run" if args.stage == "weakness" else "the alpha-0.5 weakness run"
         parser.error(
@@ -294,6 +342,25 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         path = Path(args.init_checkpoint).expanduser().absolute()
         if not path.exists():
             parser.error(f"--init-checkpoint: checkpoint {str(path)!r} does not exist")
+
+
+def _check_batched_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """--alphas / --seeds: the flags that a batched run (one program, every member) cannot take."""
+    given = "--alphas" if args.alphas is not None else "--seeds"
+    if args.alphas is not None and args.alpha is not None:
+        parser.error("--alpha and --alphas exclude each other: --alphas lists every condition to train")
+    if args.alphas is not None and args.stage == "baseline" and args.alphas != [1.0]:
+        parser.error(
+            f"--alphas {','.join(f'{a:g}' for a in args.alphas)}: --stage baseline trains alpha 1 only; "
+            f"weakness conditions need --stage weakness (or exo) and --init-checkpoint"
+        )
+    if args.devices != 1:
+        parser.error(
+            f"{given} trains every member on one device; got --devices {args.devices}: leave it at 1 "
+            f"(spreading members over devices is not supported yet)"
+        )
+    if args.full_checkpoints and args.impl == "warp":
+        parser.error(FULL_CHECKPOINTS_WARP)
 
 
 def parse_sweep(spec: str) -> np.ndarray:

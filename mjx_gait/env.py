@@ -474,9 +474,10 @@ class GaitEnv(Env):
 
     def strength_randomization(self, alphas):
         """A brax `randomization_fn` giving env i the right-leg strength alphas[i] (`[num_envs]`)."""
+        if not isinstance(alphas, jax.core.Tracer):  # traced ones (mjx_gait.batched) are checked there
+            for a in np.asarray(alphas).ravel():
+                model_lib._check_alpha(a, "right leg")
         alphas = jnp.asarray(alphas, jnp.float32)
-        for a in np.asarray(alphas).ravel():
-            model_lib._check_alpha(a, "right leg")
 
         def randomize(sys):
             del sys

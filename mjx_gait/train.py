@@ -703,6 +703,10 @@ def _run(args) -> list[StageResult]:
         _cli.enable_compilation_cache()
         return run_study(output_dir, plan, overwrite=args.overwrite, progress=progress,
                          max_minutes=args.max_minutes, devices=args.devices)
+    if args.alphas is not None or args.seeds is not None:
+        from mjx_gait import train_batched  # imports this module
+
+        return train_batched.run_from_args(args)
     default_alpha, default_exo = STAGE_DEFAULTS[args.stage]
     alpha = default_alpha if args.alpha is None else args.alpha
     exo = default_exo if args.exo is None else args.exo

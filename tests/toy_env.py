@@ -73,3 +73,35 @@ class ToyReachEnv(Env):
             p[_NUM_HUMAN] + _STEP * jnp.clip(action[-1], -1.0, 1.0) if self._exo else _PASSIVE_DECAY * p[-1]
         )
         return self._state(jnp.concatenate([moved, last[None]]), state)
+
+
+class ToyStrengthEnv(ToyReachEnv):
+    """ToyReachEnv with a right-leg strength: alpha scales how far action dim 0 moves p[0].
+
+    As `GaitEnv`, step reads its model from `self.sys` (here the per-dim step sizes), `with_strength(alpha)`
+    returns that model at another strength and `strength_randomization(alphas)` gives one per env, both
+    traceable: the contract of `mjx_gait.batched`.
+    """
+
+    def __init__(self, exo: bool = True, alpha: float = 1.0):
+        super().__init__(exo)
+        self.sys = self.with_strength(alpha)
+
+    def with_strength(self, alpha) -> dict[str, jax.Array]:
+        gain = jnp.full(self.action_size, _STEP, jnp.float32)
+        return {"gain": gain.at[0].multiply(jnp.asarray(alpha, jnp.float32))}
+
+    def step(self, state: State, action: jax.Array) -> State:
+        p = state.pipeline_state
+        moved = p[: self.action_size] + self.sys["gain"] * jnp.clip(action, -1.0, 1.0)
+        last = [] if self._exo else [_PASSIVE_DECAY * p[-1:]]
+        return self._state(jnp.concatenate([moved, *last]), state)
+
+    def strength_randomization(self, alphas):
+        """A brax `randomization_fn` giving env i strength alphas[i] (traceable), as `GaitEnv`'s."""
+
+        def randomize(sys):
+            del sys
+            return jax.vmap(self.with_strength)(jnp.asarray(alphas, jnp.float32)), {"gain": 0}
+
+        return randomize
