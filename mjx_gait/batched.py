@@ -79,7 +79,7 @@ def _sized_for_members(env: Env, num_members: int) -> Env:
 
 
 def make_batched_ppo(
-    env: Env, config: ppo.PPOConfig, alphas: Sequence[float]
+    env: Env, config: ppo.PPOConfig, alphas: Sequence[float], episode_length: int | None = None
 ) -> tuple[Callable[..., ppo.TrainState], Callable[[ppo.TrainState], tuple[ppo.TrainState, ppo.Metrics]]]:
     """`ppo.make_ppo`'s pair for M = len(alphas) members, member m at right-leg strength `alphas[m]`
     (repeats allowed: one entry per member, see `member_grid`); both jitted.
@@ -88,7 +88,8 @@ def make_batched_ppo(
     `ppo.make_ppo(env at alphas[m], config)`'s `init_fn(keys[m], params, normalizer)`; the given
     networks and normalizer (a transfer source, e.g. the baseline) start every member.
     `update_fn(state [M, ...]) -> (state, metrics [M])`: one iteration of every member.
-    Each member has `config.num_envs` envs, M * num_envs in all.
+    Each member has `config.num_envs` envs, M * num_envs in all. `episode_length`: as `ppo.make_ppo`'s
+    (for an env without a config that states it).
     """
     alphas = jnp.asarray(_check_strengths(alphas), jnp.float32)
     member_env = _sized_for_members(env, alphas.shape[0])
@@ -96,7 +97,7 @@ def make_batched_ppo(
     def member_fns(alpha):
         # Built while tracing, for the traced alpha.
         randomize = env.strength_randomization(jnp.full(config.num_envs, alpha))
-        return ppo.make_ppo(member_env, config, randomization_fn=randomize)
+        return ppo.make_ppo(member_env, config, randomization_fn=randomize, episode_length=episode_length)
 
     def init_fn(keys: jax.Array, params: Mapping | None = None, normalizer=None) -> ppo.TrainState:
         if keys.shape[0] != alphas.shape[0]:

@@ -106,7 +106,9 @@ def train_members(
             f"impl {run.env.impl})"
         )
         env = train.build_env(dataclasses.replace(run.env, alpha=1.0))
-    init_fn, update_fn = batched.make_batched_ppo(env, run.ppo, [r.env.alpha_value for r in flat])
+    init_fn, update_fn = batched.make_batched_ppo(
+        env, run.ppo, [r.env.alpha_value for r in flat], episode_length=run.env.episode_length
+    )
     keys = batched.member_keys([(r.env.alpha_value, r.seed) for r in flat])
     if step is None:
         params = normalizer = None
