@@ -321,9 +321,7 @@ def make_evaluator(
         trace = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), trace)  # [T, S, ...] -> [T * S, ...]
         return trace, nan.any(), frames
 
-    def per_model(params, sys_model, keys):
-        with _using_model(env, sys_model):
-            trace, diverged, frames = jax.vmap(rollout, in_axes=(None, 0))(params, keys)
+    def summarize(trace, diverged, frames):
         outcome, curves = reduce_traces(
             trace,
             diverged,
@@ -339,16 +337,40 @@ def make_evaluator(
 
         def run_own(params, keys):
             with env.sized_for(keys.shape[0]):
-                return jax.tree.map(lambda x: x[None], per_model(params, env.sys, keys))
+                rollouts = jax.vmap(rollout, in_axes=(None, 0))(params, keys)
+                return jax.tree.map(lambda x: x[None], summarize(*rollouts))
 
         return run_own
 
     def run(params, alphas, keys):
         # impl="warp" shares one contact buffer among all M x B envs: size it for them, not warp_max_envs.
         with env.sized_for(alphas.shape[0] * keys.shape[0]):
-            return jax.vmap(lambda a: per_model(params, env.with_strength(a), keys))(alphas)
+            rollouts = vmap_strengths(env, lambda key: rollout(params, key), alphas, keys)
+            return jax.vmap(summarize)(*rollouts)
 
     return run
+
+
+def vmap_strengths(env: GaitEnv, fn: Callable[[jax.Array], Any], alphas: jax.Array, keys: jax.Array):
+    """`fn(key)` traced against `env` at right-leg strength alphas[m], for every m and key: `[M, B, ...]`.
+
+    Every env gets its own copy of the strength fields, not one per strength: MJX-Warp flattens nested
+    vmaps into one world axis and picks a batched model field by world index modulo its batch size, so a
+    model batched only over strengths gave env (m, b) the strength of world (m * B + b) mod M."""
+    n = keys.shape[0]
+
+    def per_strength(alpha):
+        model = env.with_strength(alpha)
+        gain = jnp.broadcast_to(model.actuator_gainprm, (n,) + model.actuator_gainprm.shape)
+        bias = jnp.broadcast_to(model.actuator_biasprm, (n,) + model.actuator_biasprm.shape)
+
+        def per_env(key, g, b):
+            with _using_model(env, model.replace(actuator_gainprm=g, actuator_biasprm=b)):
+                return fn(key)
+
+        return jax.vmap(per_env)(keys, gain, bias)
+
+    return jax.vmap(per_strength)(alphas)
 
 
 _COMPILED: dict[tuple, Any] = {}

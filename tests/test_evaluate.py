@@ -404,3 +404,24 @@ def test_cli_smoke_zero_policy(tmp_path, capsys):
     assert not (tmp_path / "fig4_exo_comparison.png").exists()  # no exo condition
     videos = sorted(p.stem for p in tmp_path.glob("video_*"))
     assert videos in ([], ["video_alpha_0.50", "video_alpha_1.00"])  # none where no renderer works
+
+
+@pytest.mark.parametrize("impl", ["jax", "warp"])
+def test_every_env_of_a_batched_evaluation_runs_at_its_own_strength(impl):
+    # With impl="warp" a model batched over strengths only gave env (m, b) the strength of world
+    # (m * B + b) mod M: right-leg force ratios [0.5, 2.0, 0.5] where all should be 0.5.
+    if impl == "warp":
+        pytest.importorskip("warp")
+    env = GaitEnv(EnvConfig(impl=impl))
+    alphas, keys = jnp.array([1.0, 0.5, 0.25]), jax.random.split(jax.random.PRNGKey(0), 2)
+
+    def forces(a, k):
+        return ev.vmap_strengths(env, lambda key: env.reset(key).pipeline_state.actuator_force, a, k)
+
+    with env.sized_for(6):
+        force = np.asarray(jax.jit(forces)(alphas, keys))[..., :26]
+    assert force.shape == (3, 2, 26) and np.count_nonzero(force[0, :, :13]) >= 4
+    # Same reset poses for every strength: passive right-leg forces scale with alpha, left-leg ones not.
+    expected = np.asarray(alphas)[:, None, None]
+    np.testing.assert_allclose(force[:, :, :13], expected * force[:1, :, :13], rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(force[:, :, 13:], np.broadcast_to(force[:1, :, 13:], (3, 2, 13)), rtol=1e-6)
