@@ -406,13 +406,12 @@ def test_cli_smoke_zero_policy(tmp_path, capsys):
     assert videos in ([], ["video_alpha_0.50", "video_alpha_1.00"])  # none where no renderer works
 
 
-@pytest.mark.parametrize("impl", ["jax", "warp"])
-def test_every_env_of_a_batched_evaluation_runs_at_its_own_strength(impl):
+def test_every_env_of_a_batched_evaluation_runs_at_its_own_strength():
     # With impl="warp" a model batched over strengths only gave env (m, b) the strength of world
-    # (m * B + b) mod M: right-leg force ratios [0.5, 2.0, 0.5] where all should be 0.5.
-    if impl == "warp":
-        pytest.importorskip("warp")
-    env = GaitEnv(EnvConfig(impl=impl))
+    # (m * B + b) mod M (env 0 of alphas 1, 0.5, 0.25 ran at 1, 0.25, 0.5). impl="jax" nests vmaps as
+    # written; its batched strengths are checked by test_batched_alphas_give_one_result_each.
+    pytest.importorskip("warp")
+    env = GaitEnv(EnvConfig(impl="warp"))
     alphas, keys = jnp.array([1.0, 0.5, 0.25]), jax.random.split(jax.random.PRNGKey(0), 2)
 
     def forces(a, k):
