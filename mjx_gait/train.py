@@ -171,6 +171,23 @@ def _describe(run_dir: Path, stored: Mapping | None) -> str:
     return f"stage {stage}, iteration {metadata.get('iteration')}/{metadata.get('num_iterations')}"
 
 
+def _advance_bar(bar, steps: int, last: bool) -> None:
+    if last:  # close() draws the final line; update() would draw it too
+        bar.n += steps
+    else:
+        bar.update(steps)
+
+
+def _stop_reason(requests, max_minutes: float | None, started: float, slowest_s: float) -> str | None:
+    """The signal received, "time budget" when the next iteration (and its save) might not end inside
+    `max_minutes` from `started`, else None."""
+    if requests.received is not None:
+        return requests.received
+    if max_minutes is not None and max_minutes * 60.0 - (time.perf_counter() - started) < 1.5 * slowest_s:
+        return "time budget"
+    return None
+
+
 class _StopRequests:
     """SIGINT/SIGTERM handlers that only record the signal: the loop finishes its iteration, writes a
     checkpoint and returns. (A KeyboardInterrupt raised inside MJX-Warp's FFI callback crashes the
@@ -372,16 +389,8 @@ def train_stage(
                         ep_len=f"{metrics['episode/length']:.1f}",
                         refresh=False,
                     )
-                    if iteration >= total:  # close() draws the final line; update() would draw it too
-                        bar.n += steps_per_iteration
-                    else:
-                        bar.update(steps_per_iteration)
-                    if requests.received is not None:
-                        stopped = requests.received
-                    elif max_minutes is not None:
-                        left = max_minutes * 60.0 - (time.perf_counter() - started)
-                        if left < 1.5 * max(slowest, elapsed):
-                            stopped = "time budget"
+                    _advance_bar(bar, steps_per_iteration, last=iteration >= total)
+                    stopped = _stop_reason(requests, max_minutes, started, max(slowest, elapsed))
                     if iteration % run.checkpoint_every == 0 or iteration == total or stopped:
                         t_save = time.perf_counter()
                         last_saved = save(finished=iteration == total)

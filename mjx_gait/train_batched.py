@@ -220,13 +220,8 @@ def train_members(
                         ep_len=f"{np.mean(lengths):.1f}" if lengths.size else "-",
                         refresh=False,
                     )
-                    bar.update(steps_per_iteration * len(flat))
-                    if requests.received is not None:
-                        stopped = requests.received
-                    elif max_minutes is not None:
-                        left = max_minutes * 60.0 - (time.perf_counter() - started)
-                        if left < 1.5 * max(slowest, elapsed):
-                            stopped = "time budget"
+                    train._advance_bar(bar, steps_per_iteration * len(flat), last=iteration >= total)
+                    stopped = train._stop_reason(requests, max_minutes, started, max(slowest, elapsed))
                     if iteration % run.checkpoint_every == 0 or iteration == total or stopped:
                         t_save = time.perf_counter()
                         save(finished=iteration == total)
