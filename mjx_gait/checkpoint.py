@@ -65,13 +65,20 @@ LOG_COLUMNS = ("iteration", "env_steps", "wall_time_s", "steps_per_s")
 
 
 class _QuietReadOnly(logging.Filter):
-    # orbax warns on every read-only CheckpointManager, the right kind for reading another run.
+    # orbax warns on every read-only CheckpointManager, the right kind for reading another run: that it
+    # turns off options of writing ("CheckpointManagerOptions.read_only=True, setting ...") and that the
+    # directory "is read only".
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
         return not (message.startswith("CheckpointManagerOptions.read_only") or "is read only" in message)
 
 
-logging.getLogger("absl").addFilter(_QuietReadOnly())
+def _quiet_read_only_warnings() -> None:
+    """Drop orbax's read-only warnings from the absl logger (idempotent). Every CheckpointManager of this
+    module is made after it (`_manager`), so importing the module leaves logging alone."""
+    absl_logger = logging.getLogger("absl")
+    if not any(isinstance(f, _QuietReadOnly) for f in absl_logger.filters):
+        absl_logger.addFilter(_QuietReadOnly())
 
 
 class CheckpointError(ValueError):
@@ -84,6 +91,7 @@ def is_run_dir(path: str | os.PathLike) -> bool:
 
 
 def _manager(directory: Path, keep: int | None = None, read_only: bool = False) -> ocp.CheckpointManager:
+    _quiet_read_only_warnings()
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep,
         create=not read_only,

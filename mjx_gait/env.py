@@ -18,7 +18,8 @@ Observation `obs["state"]`, 65-D, shared by the human and the exo actor (paper: 
   [63:65]  cos, sin of 2 pi phase
   [65:67]  only with `observe_heading`: cos, sin of the pelvis yaw (heading vs the walking direction +x)
 `obs["critic"]`: "state" repeats it; "privileged" (default) appends the reference joint angles at
-the current phase (10), the strength scales of the 26 muscles and the exo command (1): 102-D.
+the current phase (10), the strength scales of the 26 muscles (`GaitEnv.strength`) and the exo command (1):
+102-D.
 """
 
 from __future__ import annotations
@@ -194,22 +195,18 @@ class GaitEnv(Env):
 
     def __init__(self, config: EnvConfig | None = None):
         self.config = config = config or EnvConfig()
-        self.mj_model = model_lib.build_model(
-            exo=config.exo,
-            alpha=config.alpha_value,
-            timestep=config.sim_dt,
-            **dataclasses.asdict(config.model),
-        )
-        self.sys = put_model(self.mj_model, config.impl)
+        # Built at full strength, kept as the base of every strength, then weakened once as `build_model`
+        # weakens it (float64, so the physics is that of `build_model(alpha=config.alpha)`).
+        m = model_lib.build_model(exo=config.exo, timestep=config.sim_dt, **dataclasses.asdict(config.model))
+        self._muscle_ids = model_lib.muscle_ids(m)
+        self._full_gainprm = m.actuator_gainprm.copy()
+        self._full_biasprm = m.actuator_biasprm.copy()
+        model_lib.apply_strength_np(m, model_lib.strength_scale(config.alpha_value))
+        self.mj_model = m
+        self.sys = put_model(m, config.impl)
         self.impl = "warp" if self.sys.impl == mjx.Impl.WARP else "jax"
-        m = self.mj_model
         self.max_contacts, self.max_constraint_rows = per_env_capacity(m)
         self._num_envs: int | None = None  # set while a batched reset is traced (`sized_for`)
-        self._muscle_ids = model_lib.muscle_ids(m)
-        self._base_gainprm = np.array(m.actuator_gainprm)
-        self._base_biasprm = np.array(m.actuator_biasprm)
-        self._base_gainprm[self._muscle_ids, 2] /= model_lib.strength_scale(config.alpha_value)
-        self._base_biasprm[self._muscle_ids, 2] /= model_lib.strength_scale(config.alpha_value)
         self._exo_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, model_lib.EXO_ACTUATOR)
 
         jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
@@ -423,9 +420,8 @@ class GaitEnv(Env):
         state = jnp.nan_to_num(state.astype(jnp.float32), posinf=0.0, neginf=0.0)
         critic = state
         if self.config.critic_obs == "privileged":
-            scale = self.sys.actuator_gainprm[self._muscle_ids, 2] / self._base_gainprm[self._muscle_ids, 2]
             critic = jnp.concatenate(
-                [state, self.reference.qpos(phase).astype(jnp.float32), scale.astype(jnp.float32),
+                [state, self.reference.qpos(phase).astype(jnp.float32), self.strength().astype(jnp.float32),
                  jnp.reshape(exo_cmd, (1,)).astype(jnp.float32)]
             )
         return {"state": state, "critic": critic}
@@ -483,11 +479,21 @@ class GaitEnv(Env):
             done=done.astype(jnp.float32), metrics=metrics,
         )
 
-    # Weakness as a batched model parameter.
+    # Weakness as a batched model parameter: the fields a strength changes, all that a batch of
+    # strengths needs to batch.
+    STRENGTH_FIELDS = model_lib.STRENGTH_FIELDS
+
+    def strength(self) -> jax.Array:
+        """`[26]` per-muscle strength scale (`model.MUSCLES` order) of the model this env is traced against:
+        `self.sys`, which the randomization wrappers and `evaluate.vmap_strengths` swap for
+        `with_strength` models. The privileged critic observes it."""
+        return model_lib.read_strength(self.sys.actuator_gainprm, self._full_gainprm, self._muscle_ids)
+
     def with_strength(self, alpha) -> mjx.Model:
-        """This env's mjx.Model at right-leg strength `alpha` (traceable: vmap it over alphas)."""
-        scale = jnp.ones(len(model_lib.MUSCLES)).at[: len(model_lib.RIGHT_MUSCLES)].set(alpha)
-        return model_lib.apply_strength(self.sys, self._base_gainprm, self._base_biasprm, scale,
+        """This env's mjx.Model at right-leg strength `alpha` of full strength, whatever the env's own
+        `config.alpha` (traceable: vmap it over alphas)."""
+        scale = model_lib.right_leg_scale(alpha, jnp)
+        return model_lib.apply_strength(self.sys, self._full_gainprm, self._full_biasprm, scale,
                                         self._muscle_ids)
 
     def strength_randomization(self, alphas):
@@ -499,14 +505,11 @@ class GaitEnv(Env):
 
         def randomize(sys):
             del sys
-            # Batch only the two strength fields (vmap of `with_strength` would broadcast every field).
+            # Batch only the strength fields (vmap of `with_strength` would broadcast every field).
             batched = jax.vmap(self.with_strength)(alphas)
-            sys_v = self.sys.replace(
-                actuator_gainprm=batched.actuator_gainprm, actuator_biasprm=batched.actuator_biasprm
-            )
-            in_axes = jax.tree.map(lambda _: None, self.sys)
-            in_axes = in_axes.replace(actuator_gainprm=0, actuator_biasprm=0)
-            return sys_v, in_axes
+            fields = {f: getattr(batched, f) for f in self.STRENGTH_FIELDS}
+            in_axes = jax.tree.map(lambda _: None, self.sys).replace(**dict.fromkeys(fields, 0))
+            return self.sys.replace(**fields), in_axes
 
         return randomize
 

@@ -361,14 +361,14 @@ def vmap_strengths(env: GaitEnv, fn: Callable[[jax.Array], Any], alphas: jax.Arr
 
     def per_strength(alpha):
         model = env.with_strength(alpha)
-        gain = jnp.broadcast_to(model.actuator_gainprm, (n,) + model.actuator_gainprm.shape)
-        bias = jnp.broadcast_to(model.actuator_biasprm, (n,) + model.actuator_biasprm.shape)
+        fields = {f: jnp.broadcast_to(getattr(model, f), (n,) + getattr(model, f).shape)
+                  for f in env.STRENGTH_FIELDS}
 
-        def per_env(key, g, b):
-            with _using_model(env, model.replace(actuator_gainprm=g, actuator_biasprm=b)):
+        def per_env(key, fields):
+            with _using_model(env, model.replace(**fields)):
                 return fn(key)
 
-        return jax.vmap(per_env)(keys, gain, bias)
+        return jax.vmap(per_env)(keys, fields)
 
     return jax.vmap(per_strength)(alphas)
 

@@ -144,22 +144,34 @@ _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCo
 _JACOBIANS = {"dense": mujoco.mjtJacobian.mjJAC_DENSE, "sparse": mujoco.mjtJacobian.mjJAC_SPARSE}
 
 
-def strength_scale(alpha: float | Mapping[str, float] = 1.0) -> np.ndarray:
-    """Per-muscle scale of the maximum isometric force, `[26]` in `MUSCLES` order.
+FMAX_PARAM = 2
+"""Column of `actuator_gainprm` and `actuator_biasprm` that holds a MuJoCo muscle's F0 (maximum isometric
+force), which scales both its active (gain) and passive (bias) force."""
+STRENGTH_FIELDS = ("actuator_gainprm", "actuator_biasprm")
+"""The model fields a strength changes (`strength_params`); batch only these over strengths."""
 
-    A float scales all 13 right-leg muscles (paper eq. 2); a mapping scales the named muscles
-    (any of `MUSCLES`), leaving the others at 1.
+
+def strength_scale(alpha: float | Mapping[str, float] = 1.0) -> np.ndarray:
+    """Per-muscle scale of the maximum isometric force, `[26]` in `MUSCLES` order (validated).
+
+    A float scales all 13 right-leg muscles (paper eq. 2, `right_leg_scale`); a mapping scales the named
+    muscles (any of `MUSCLES`), leaving the others at 1.
     """
+    if not isinstance(alpha, Mapping):
+        return right_leg_scale(_check_alpha(alpha, "right leg"))
+    unknown = sorted(set(alpha) - set(MUSCLES))
+    if unknown:
+        raise ValueError(f"unknown muscle name(s) {unknown} in alpha; allowed: {list(MUSCLES)}")
     scale = np.ones(len(MUSCLES))
-    if isinstance(alpha, Mapping):
-        unknown = sorted(set(alpha) - set(MUSCLES))
-        if unknown:
-            raise ValueError(f"unknown muscle name(s) {unknown} in alpha; allowed: {list(MUSCLES)}")
-        for name, value in alpha.items():
-            scale[MUSCLES.index(name)] = _check_alpha(value, name)
-    else:
-        scale[: len(RIGHT_MUSCLES)] = _check_alpha(alpha, "right leg")
+    for name, value in alpha.items():
+        scale[MUSCLES.index(name)] = _check_alpha(value, name)
     return scale
+
+
+def right_leg_scale(alpha, xp=np):
+    """`[26]` scale: `alpha` for the 13 right-leg muscles, 1 for the left (unchecked; with xp=jax.numpy
+    `alpha` may be traced)."""
+    return xp.where(np.arange(len(MUSCLES)) < len(RIGHT_MUSCLES), alpha, 1.0)
 
 
 def _check_alpha(value, what: str) -> float:
@@ -401,7 +413,8 @@ def build_model(
       timestep: physics step (s), in (0, 0.01]; the env passes its `EnvConfig.sim_dt`.
       **options: fields of `ModelOptions` (iterations, solver, ...).
     Returns:
-      The compiled `mujoco.MjModel` with muscle forces scaled by alpha.
+      The compiled `mujoco.MjModel` with muscle forces scaled by alpha: compiled at full strength, then
+      weakened once (`apply_strength_np`).
     """
     model_options = _options(options)
     scale = strength_scale(alpha)
@@ -423,26 +436,56 @@ def muscle_ids(m: mujoco.MjModel) -> np.ndarray:
     return np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in MUSCLES])
 
 
+def strength_params(gainprm, biasprm, scale, ids, xp=np):
+    """The actuator parameters at strength `scale`: each muscle's F0 (`FMAX_PARAM`) times its scale.
+
+    The one definition of how a strength becomes model parameters, for native models (`xp=numpy`,
+    float64) and mjx.Models (`xp=jax.numpy`: jit- and vmap-safe, `scale` may be traced).
+
+    Args:
+      gainprm, biasprm: `[nu, 10]` actuator parameters at full strength.
+      scale: `[26]` per-muscle scale in `MUSCLES` order (`strength_scale`, `right_leg_scale`).
+      ids: `[26]` numpy actuator ids of the muscles (`muscle_ids`).
+    Returns:
+      `(gainprm, biasprm)`, `[nu, 10]` each; every other entry is multiplied by exactly 1.
+    """
+    ids = np.asarray(ids)
+    shape = np.shape(gainprm)
+    is_fmax = np.zeros(shape, bool)
+    is_fmax[ids, FMAX_PARAM] = True
+    which = np.zeros(shape, int)  # the entry of `scale` that each F0 takes
+    which[ids, FMAX_PARAM] = np.arange(len(ids))
+    factor = xp.where(is_fmax, xp.asarray(scale)[which], 1.0)
+    return xp.asarray(gainprm) * factor, xp.asarray(biasprm) * factor
+
+
+def read_strength(gainprm, full_gainprm, ids):
+    """`[26]` per-muscle scale of a model's `gainprm` against its full-strength one (`strength_params`'s
+    inverse; numpy or jax arrays, `gainprm` may be traced)."""
+    ids = np.asarray(ids)
+    return gainprm[ids, FMAX_PARAM] / full_gainprm[ids, FMAX_PARAM]
+
+
 def apply_strength_np(m: mujoco.MjModel, scale: np.ndarray) -> None:
-    """Scale F_max in place (gainprm[2] and biasprm[2] hold F0 for MuJoCo muscles, active and passive)."""
-    ids = muscle_ids(m)
-    m.actuator_gainprm[ids, 2] *= scale
-    m.actuator_biasprm[ids, 2] *= scale
+    """Weaken the native model `m`, compiled at full strength, to `scale` (`[26]`) in place
+    (`strength_params`; on a weakened model the scales would compound)."""
+    gain, bias = strength_params(m.actuator_gainprm, m.actuator_biasprm, scale, muscle_ids(m))
+    m.actuator_gainprm[:] = gain
+    m.actuator_biasprm[:] = bias
 
 
-def apply_strength(mx, base_gainprm, base_biasprm, scale, ids):
-    """Return the mjx.Model `mx` with F_max = base * scale (jit- and vmap-safe; `scale` may be traced).
+def apply_strength(mx, full_gainprm, full_biasprm, scale, ids):
+    """The mjx.Model `mx` at strength `scale` (`strength_params`; jit- and vmap-safe, `scale` may be traced).
 
     Args:
       mx: an `mjx.Model`.
-      base_gainprm, base_biasprm: `[nu, 10]` full-strength actuator parameters.
+      full_gainprm, full_biasprm: `[nu, 10]` full-strength actuator parameters.
       scale: `[26]` per-muscle scale in `MUSCLES` order.
       ids: `[26]` numpy actuator ids of the muscles.
     """
     import jax.numpy as jnp
 
-    gain = jnp.asarray(base_gainprm).at[ids, 2].multiply(scale)
-    bias = jnp.asarray(base_biasprm).at[ids, 2].multiply(scale)
+    gain, bias = strength_params(full_gainprm, full_biasprm, scale, ids, xp=jnp)
     return mx.replace(actuator_gainprm=gain, actuator_biasprm=bias)
 
 
@@ -463,7 +506,7 @@ def contact_sensor_slices(m: mujoco.MjModel) -> dict[str, np.ndarray]:
 def describe(m: mujoco.MjModel) -> dict:
     """Facts of a built model for notebooks, logs and the README."""
     ids = muscle_ids(m)
-    fmax = m.actuator_gainprm[ids, 2]
+    fmax = m.actuator_gainprm[ids, FMAX_PARAM]
     exo = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, EXO_ACTUATOR)
     return {
         "nq": int(m.nq),

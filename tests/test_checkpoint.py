@@ -2,6 +2,9 @@
 
 import dataclasses
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -410,3 +413,72 @@ def test_truncated_checkpoint_file_is_reported_as_damaged(tmp_path):
         assert "checkpoints/1' is damaged" in str(error.value)
         assert "another version" not in str(error.value)
     saver.close()
+
+
+_QUIET_SCRIPT = """
+import json, logging, sys
+from pathlib import Path
+
+import absl.logging  # noqa: F401  (the absl logger as orbax logs to it)
+
+absl_logger = logging.getLogger("absl")
+before = [type(f).__name__ for f in absl_logger.filters]
+from mjx_gait import checkpoint  # noqa: E402
+after_import = [type(f).__name__ for f in absl_logger.filters]
+
+
+class Kept(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def read_only_messages():
+    return [m for m in kept.messages if "read only" in m or "read_only" in m]
+
+
+kept = Kept()
+absl_logger.addHandler(kept)
+root = Path(sys.argv[1])
+# What the filter hides: orbax's warnings on a read-only manager, not yet quiet after the import.
+(root / "probe").mkdir()
+checkpoint.ocp.CheckpointManager(root / "probe", options=checkpoint.ocp.CheckpointManagerOptions(
+    read_only=True)).close()
+probe = read_only_messages()
+kept.messages.clear()
+
+sys.path.insert(0, sys.argv[2])
+import jax  # noqa: E402
+from toy_env import ToyReachEnv  # noqa: E402
+from mjx_gait import config as config_lib, ppo  # noqa: E402
+
+run = config_lib.RunConfig(ppo=ppo.PRESETS["tiny"])
+init_fn, _ = ppo.make_ppo(ToyReachEnv(exo=False), run.ppo, episode_length=50)
+saver = checkpoint.Checkpointer(root / "run")
+saver.save(checkpoint.strong_types(init_fn(jax.random.PRNGKey(0))), config_lib.to_dict(run), {})
+saver.close()
+loaded = [checkpoint.restore_networks(root / "run").metadata["iteration"] for _ in range(2)]
+print(json.dumps(dict(before=before, after_import=after_import, probe=probe, during=read_only_messages(),
+                      after_load=[type(f).__name__ for f in absl_logger.filters], loaded=loaded)))
+"""
+
+
+def test_import_leaves_logging_alone_and_loads_stay_quiet(tmp_path):
+    # In a fresh interpreter: importing mjx_gait.checkpoint adds no logging filter; its first checkpoint
+    # manager adds one (once, however many follow), which hides orbax's read-only warnings on every load.
+    # Run from the repository root: `python -c` imports the mjx_gait found there first.
+    tests_dir = Path(__file__).parent
+    proc = subprocess.run([sys.executable, "-c", _QUIET_SCRIPT, str(tmp_path), str(tests_dir)],
+                          cwd=tests_dir.parent, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["after_import"] == out["before"]
+    assert "_QuietReadOnly" not in out["before"]
+    assert any(m.startswith("CheckpointManagerOptions.read_only=True") for m in out["probe"]), out["probe"]
+    assert any("is read only" in m for m in out["probe"]), out["probe"]
+    assert out["during"] == []
+    assert out["after_load"] == out["before"] + ["_QuietReadOnly"]
+    assert out["loaded"] == [0, 0]

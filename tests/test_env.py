@@ -141,6 +141,62 @@ def test_strength_randomization_batches_only_strength(exo_env):
     np.testing.assert_allclose(f0[2, 13:], f0[0, 13:])
 
 
+@pytest.fixture(scope="module")
+def half_env():
+    return env_lib.make_env(exo=True, alpha=0.5)
+
+
+def _right_left(env):
+    ids = model_lib.muscle_ids(env.mj_model)
+    return ids[:13], ids[13:]
+
+
+def test_env_at_half_strength_is_weakened_once(exo_env, exo_env_fns, half_env):
+    # 0.5 is exact in binary: weakened once, F0 is 0.5 x full strength to the bit (twice: 0.25 x); the
+    # float32 mjx.Model holds those values rounded, so 0.5 x the full one's too.
+    right, left = _right_left(half_env)
+    for field in model_lib.STRENGTH_FIELDS:
+        native = (getattr(exo_env.mj_model, field), getattr(half_env.mj_model, field))
+        mjx_model = (np.asarray(getattr(exo_env.sys, field)), np.asarray(getattr(half_env.sys, field)))
+        for full, half in (native, mjx_model):
+            np.testing.assert_array_equal(half[right, 2], 0.5 * full[right, 2])
+            np.testing.assert_array_equal(half[left, 2], full[left, 2])
+            np.testing.assert_array_equal(np.delete(half, 2, axis=1), np.delete(full, 2, axis=1))
+    np.testing.assert_array_equal(np.asarray(exo_env.strength()), np.ones(26))
+    np.testing.assert_array_equal(np.asarray(half_env.strength()), model_lib.strength_scale(0.5))
+    # The critic observes the configured scales, and the physics runs at them: from the same reset pose
+    # the passive forces (act = 0) of the right leg are half the full-strength env's, the left leg's equal.
+    key = jax.random.PRNGKey(3)
+    full, half = exo_env_fns[0](key), jax.jit(half_env.reset)(key)
+    critic = np.asarray(half.obs["critic"])
+    # After the state (65) and the reference (10); compiled, XLA divides by F0 as a multiply by its
+    # rounded reciprocal, so to round-off (twice or not at all would be 0.25 or 1 on the right leg).
+    np.testing.assert_allclose(critic[75:101], model_lib.strength_scale(0.5), rtol=1e-6)
+    f_full = np.asarray(full.pipeline_state.actuator_force)[:26]
+    f_half = np.asarray(half.pipeline_state.actuator_force)[:26]
+    assert np.count_nonzero(f_full[:13]) >= 4
+    np.testing.assert_allclose(f_half[:13], 0.5 * f_full[:13], rtol=1e-6)
+    np.testing.assert_allclose(f_half[13:], f_full[13:], rtol=1e-6)
+
+
+def test_strength_is_of_full_strength_not_of_the_configured_one(exo_env, half_env):
+    # with_strength(0.25) of an alpha-0.5 env is 0.25 x full strength, not 0.125 x (0.25 x the env's).
+    right, left = _right_left(half_env)
+    full = np.asarray(exo_env.sys.actuator_gainprm)
+    quarter = half_env.with_strength(0.25)
+    sys_v, _ = half_env.strength_randomization([0.25, 1.0])(half_env.sys)
+    for gain in (np.asarray(quarter.actuator_gainprm), np.asarray(sys_v.actuator_gainprm[0])):
+        np.testing.assert_array_equal(gain[right, 2], 0.25 * full[right, 2])
+        np.testing.assert_array_equal(gain[left, 2], full[left, 2])
+    # At 1 the fields are the full-strength env's, at the env's own alpha its own model's.
+    own = half_env.with_strength(0.5)
+    for field in model_lib.STRENGTH_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(sys_v, field)[1]), getattr(exo_env.sys, field))
+        np.testing.assert_array_equal(np.asarray(getattr(own, field)), getattr(half_env.sys, field))
+    read = model_lib.read_strength(quarter.actuator_gainprm, exo_env.mj_model.actuator_gainprm, right)  # 0.25
+    np.testing.assert_array_equal(np.asarray(read), np.full(13, 0.25))
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="integer"):
         env_lib.EnvConfig(ctrl_dt=1 / 30, sim_dt=1 / 1000.5)

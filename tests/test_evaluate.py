@@ -406,6 +406,21 @@ def test_cli_smoke_zero_policy(tmp_path, capsys):
     assert videos in ([], ["video_alpha_0.50", "video_alpha_1.00"])  # none where no renderer works
 
 
+def test_vmap_strengths_envs_read_their_strength_back(env):
+    # Env (m, b) is traced against the model at alphas[m] of full strength, which the critic's strength
+    # entries (`GaitEnv.strength`) read back: to round-off compiled (XLA divides by F0 as a multiply by its
+    # reciprocal), so a strength applied twice (0.25, 0.0625 on the right leg) or not at all would fail.
+    alphas, keys = jnp.array([1.0, 0.5, 0.25]), jax.random.split(jax.random.PRNGKey(0), 2)
+
+    def strengths(a, k):
+        return ev.vmap_strengths(env, lambda key: env.strength(), a, k)
+
+    scales = np.asarray(jax.jit(strengths)(alphas, keys))
+    expected = np.where(np.arange(26) < 13, np.asarray(alphas)[:, None, None], 1.0)
+    np.testing.assert_allclose(scales, np.broadcast_to(expected, (3, 2, 26)), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(env.strength()), np.ones(26))  # the env's own model again
+
+
 def test_every_env_of_a_batched_evaluation_runs_at_its_own_strength():
     # With impl="warp" a model batched over strengths only gave env (m, b) the strength of world
     # (m * B + b) mod M (env 0 of alphas 1, 0.5, 0.25 ran at 1, 0.25, 0.5). impl="jax" nests vmaps as

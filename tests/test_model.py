@@ -2,6 +2,8 @@
 
 import dataclasses
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -84,6 +86,48 @@ def test_alpha_mapping_per_muscle(plain):
     expect[model_lib.MUSCLES.index("soleus_r")] = 0.3
     expect[model_lib.MUSCLES.index("gastroc_l")] = 0.8
     np.testing.assert_allclose(ratio, expect)
+
+
+def test_alpha_is_applied_once_to_f_max_exactly(plain, exo):
+    # 0.5 and 0.25 are exact in binary, so once is 0.5 x F0 to the bit (twice would be 0.25 x F0).
+    ids = model_lib.muscle_ids(exo)
+    weak = build_model(exo=True, alpha={"soleus_r": 0.5, "gastroc_l": 0.25})
+    expect = np.ones(26)
+    expect[model_lib.MUSCLES.index("soleus_r")] = 0.5
+    expect[model_lib.MUSCLES.index("gastroc_l")] = 0.25
+    for field in model_lib.STRENGTH_FIELDS:
+        full, got = getattr(exo, field), getattr(weak, field)
+        np.testing.assert_array_equal(got[ids, 2], expect * full[ids, 2])
+        got = got.copy()
+        got[ids, 2] = full[ids, 2]
+        np.testing.assert_array_equal(got, full)  # the exo actuator and every other column untouched
+    np.testing.assert_array_equal(model_lib.read_strength(weak.actuator_gainprm, exo.actuator_gainprm, ids),
+                                  expect)
+
+
+def test_strength_params_by_hand():
+    # Two actuators of three are "muscles" (ids 2 and 0); only column 2 (F0) scales.
+    gain = np.arange(30.0).reshape(3, 10)
+    bias = -gain
+    ids, scale = np.array([2, 0]), np.array([0.5, 0.25])
+    expect = gain.copy()
+    expect[2, 2] = 22.0 * 0.5  # 11
+    expect[0, 2] = 2.0 * 0.25  # 0.5
+    for xp in (np, jnp):
+        g, b = model_lib.strength_params(gain, bias, scale, ids, xp=xp)
+        np.testing.assert_array_equal(np.asarray(g), expect)
+        np.testing.assert_array_equal(np.asarray(b), -expect)
+        np.testing.assert_array_equal(np.asarray(model_lib.read_strength(g, gain, ids)), scale)
+    traced = jax.jit(lambda s: model_lib.strength_params(gain, bias, s, ids, xp=jnp)[0])(jnp.asarray(scale))
+    np.testing.assert_array_equal(np.asarray(traced), expect)
+
+
+def test_right_leg_scale_numpy_and_traced():
+    expect = np.r_[np.full(13, 0.3), np.ones(13)]
+    np.testing.assert_array_equal(model_lib.right_leg_scale(0.3), expect)
+    np.testing.assert_array_equal(model_lib.strength_scale(0.3), expect)
+    traced = jax.jit(lambda a: model_lib.right_leg_scale(a, jnp))(jnp.float32(0.3))
+    np.testing.assert_array_equal(np.asarray(traced), expect.astype(np.float32))
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.1, 1.5, float("nan"), "weak", None])
