@@ -79,13 +79,11 @@ class NotebookSize:
     def ppo_config(self) -> ppo.PPOConfig:
         """The preset with this size's env-step budget and env count."""
         preset = ppo.PRESETS[self.preset]
-        changes = {}
-        if self.train_steps is not None:
-            changes["num_timesteps"] = self.train_steps
         if self.train_envs is not None:
-            samples = self.train_envs * preset.unroll_length
-            changes.update(num_envs=self.train_envs, minibatch_size=max(samples // preset.num_minibatches, 1))
-        return dataclasses.replace(preset, **changes)
+            preset = preset.with_num_envs(self.train_envs)
+        if self.train_steps is not None:
+            preset = dataclasses.replace(preset, num_timesteps=self.train_steps)
+        return preset
 
     def metrics_config(self) -> metrics_lib.MetricsConfig:
         return metrics_lib.MetricsConfig(steady_state_start=self.steady_state_start)

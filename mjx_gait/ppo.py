@@ -146,6 +146,14 @@ class PPOConfig:
     def num_minibatches(self) -> int:
         return self.batch_size // self.minibatch_size
 
+    def with_num_envs(self, num_envs: int) -> "PPOConfig":
+        """This config at `num_envs`, keeping the number of minibatches (as Brax's `num_minibatches`), not
+        the minibatch size: the Adam steps per iteration stay those of the recipe."""
+        samples = num_envs * self.unroll_length
+        return dataclasses.replace(
+            self, num_envs=num_envs, minibatch_size=max(samples // self.num_minibatches, 1)
+        )
+
     @property
     def env_steps_per_iteration(self) -> int:
         return self.batch_size * self.action_repeat

@@ -293,7 +293,6 @@ def train_stage(
         state = _initial_state(run, env, init_fn, log)
     prepare_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
     checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints)
-    last_saved: Path | None = None
     try:
         if metadata is not None:
             key = jax.random.PRNGKey(run.seed)
@@ -339,12 +338,10 @@ def train_stage(
             desc=run.stage,
             disable=not progress,
         )
-        metrics: dict = {}
-        train_s = 0.0
-        stopped = None
-        slowest = 0.0  # longest iteration plus checkpoint seen, for the time budget
+        last_saved: Path | None = None
 
-        def save(finished: bool) -> Path:
+        def save(state, finished: bool) -> None:
+            nonlocal last_saved
             checkpointer.save(
                 state,
                 config_dict,
@@ -357,51 +354,41 @@ def train_stage(
                 },
                 env_state=run.checkpoint_env_state,
             )
-            return checkpointer.directory / str(int(state.iteration))
+            last_saved = checkpointer.directory / str(int(state.iteration))
 
-        with _StopRequests() as requests:
-            try:
-                while iteration < total:
-                    if requests.received is not None:  # e.g. during compilation
-                        stopped = requests.received
-                        break
-                    t0 = time.perf_counter()
-                    new_state, metrics = update(state)
-                    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                    _check_finite(new_state, metrics, iteration + 1, last_saved)
-                    state = new_state
-                    elapsed = time.perf_counter() - t0
-                    train_s += elapsed
-                    iteration = int(state.iteration)
-                    wall = wall_before + time.perf_counter() - started
-                    progress_log.write(
-                        {
-                            "iteration": iteration,
-                            "env_steps": int(state.env_steps),
-                            "wall_time_s": wall,
-                            "steps_per_s": steps_per_iteration / elapsed,
-                            **metrics,
-                        }
-                    )
-                    bar.set_postfix(
-                        reward=f"{metrics['rollout/reward']:.4f}",
-                        ep_return=f"{metrics['episode/return']:.3f}",
-                        ep_len=f"{metrics['episode/length']:.1f}",
-                        refresh=False,
-                    )
-                    _advance_bar(bar, steps_per_iteration, last=iteration >= total)
-                    stopped = _stop_reason(requests, max_minutes, started, max(slowest, elapsed))
-                    if iteration % run.checkpoint_every == 0 or iteration == total or stopped:
-                        t_save = time.perf_counter()
-                        last_saved = save(finished=iteration == total)
-                        elapsed += time.perf_counter() - t_save
-                    slowest = max(slowest, elapsed)
-                    if on_iteration is not None:
-                        on_iteration(iteration, metrics)
-                    if stopped:
-                        break
-            finally:
-                bar.close()
+        def record(state, iteration: int, metrics: dict, elapsed: float) -> None:
+            progress_log.write(
+                {
+                    "iteration": iteration,
+                    "env_steps": int(state.env_steps),
+                    "wall_time_s": wall_before + time.perf_counter() - started,
+                    "steps_per_s": steps_per_iteration / elapsed,
+                    **metrics,
+                }
+            )
+            bar.set_postfix(
+                reward=f"{metrics['rollout/reward']:.4f}",
+                ep_return=f"{metrics['episode/return']:.3f}",
+                ep_len=f"{metrics['episode/length']:.1f}",
+                refresh=False,
+            )
+
+        state, iteration, metrics, train_s, stopped = run_iterations(
+            update,
+            state,
+            iteration=iteration,
+            total=total,
+            checkpoint_every=run.checkpoint_every,
+            started=started,
+            max_minutes=max_minutes,
+            bar=bar,
+            bar_steps=steps_per_iteration,
+            host_metrics=lambda m: {k: float(v) for k, v in m.items()},
+            check=lambda s, m, i: _check_finite(s, m, i, last_saved),
+            record=record,
+            save=save,
+            on_iteration=on_iteration,
+        )
     finally:
         checkpointer.close()
     result = StageResult(
@@ -427,6 +414,62 @@ def train_stage(
         log(f"stopped ({stopped}) at iteration {iteration}/{total}; checkpoint {where}; continue with the "
             f"same command plus --resume")
     return result
+
+
+def run_iterations(
+    update: Callable,
+    state,
+    *,
+    iteration: int,
+    total: int,
+    checkpoint_every: int,
+    started: float,
+    max_minutes: float | None,
+    bar,
+    bar_steps: int,
+    host_metrics: Callable[[dict], dict],
+    check: Callable[[object, dict, int], None],
+    record: Callable[[object, int, dict, float], None],
+    save: Callable[[object, bool], None],
+    on_iteration: Callable[[int, dict], None] | None,
+):
+    """The iteration loop of single (`train_stage`) and batched (`train_batched`) training: from
+    `iteration` to `total`, `update` once per iteration, `check(new_state, metrics, iteration)` before
+    the state is kept (it raises to stop without saving), `record` (CSV rows, bar postfix), `save(state,
+    finished)` every `checkpoint_every` iterations, at the end and at a stop (SIGINT/SIGTERM or the
+    `max_minutes` budget from `started`). Closes `bar`. Returns (state, iteration, last host metrics,
+    seconds in `update`, the stop reason or None)."""
+    metrics: dict = {}
+    train_s, stopped, slowest = 0.0, None, 0.0  # slowest: an iteration plus its save, for the budget
+    with _StopRequests() as requests:
+        try:
+            while iteration < total:
+                if requests.received is not None:  # e.g. during compilation
+                    stopped = requests.received
+                    break
+                t0 = time.perf_counter()
+                new_state, metrics = update(state)
+                metrics = host_metrics(jax.device_get(metrics))
+                check(new_state, metrics, iteration + 1)
+                state = new_state
+                elapsed = time.perf_counter() - t0
+                train_s += elapsed
+                iteration += 1
+                record(state, iteration, metrics, elapsed)
+                _advance_bar(bar, bar_steps, last=iteration >= total)
+                stopped = _stop_reason(requests, max_minutes, started, max(slowest, elapsed))
+                if iteration % checkpoint_every == 0 or iteration == total or stopped:
+                    t_save = time.perf_counter()
+                    save(state, iteration == total)
+                    elapsed += time.perf_counter() - t_save
+                slowest = max(slowest, elapsed)
+                if on_iteration is not None:
+                    on_iteration(iteration, metrics)
+                if stopped:
+                    break
+        finally:
+            bar.close()
+    return state, iteration, metrics, train_s, stopped
 
 
 def _device_count(devices: int | str, config: ppo.PPOConfig) -> int:
@@ -633,14 +676,11 @@ def _apply_overrides(base: dict, overrides: Sequence[tuple[str, object]], flag: 
 
 def _ppo_config(args, steps: int | None) -> ppo.PPOConfig:
     preset = ppo.PRESETS[args.preset]
-    changes = {}
-    if steps is not None:
-        changes["num_timesteps"] = steps
     if args.num_envs is not None:
-        # Keep the preset's number of minibatches (as Brax's num_minibatches), not its minibatch size.
-        samples = args.num_envs * preset.unroll_length
-        changes.update(num_envs=args.num_envs, minibatch_size=max(samples // preset.num_minibatches, 1))
-    base = config_lib.to_dict(dataclasses.replace(preset, **changes))
+        preset = preset.with_num_envs(args.num_envs)
+    if steps is not None:
+        preset = dataclasses.replace(preset, num_timesteps=steps)
+    base = config_lib.to_dict(preset)
     try:
         return config_lib.from_dict(ppo.PPOConfig, _apply_overrides(base, args.ppo, "--ppo"))
     except (TypeError, ValueError) as exc:

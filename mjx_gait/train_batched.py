@@ -168,9 +168,8 @@ def train_members(
             disable=not progress,
         )
         rows: list[dict] = [{} for _ in flat]
-        train_s, stopped, slowest = 0.0, None, 0.0
 
-        def save(finished: bool) -> None:
+        def save(state, finished: bool) -> None:
             host = jax.device_get(state if run.checkpoint_env_state else state.replace(env_state=None))
             metadata = {
                 "num_iterations": total,
@@ -188,51 +187,42 @@ def train_members(
                 )
                 last_saved[i] = c.directory / str(int(one.iteration))
 
-        with train._StopRequests() as requests:
-            try:
-                while iteration < total:
-                    if requests.received is not None:
-                        stopped = requests.received
-                        break
-                    t0 = time.perf_counter()
-                    new_state, metrics = update(state)
-                    metrics = {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
-                    _check_finite(new_state, metrics, iteration + 1, dirs, last_saved)
-                    state = new_state
-                    elapsed = time.perf_counter() - t0
-                    train_s += elapsed
-                    iteration += 1
-                    wall = wall_before + time.perf_counter() - started
-                    for i, progress_log in enumerate(logs):
-                        rows[i] = {k: float(v[i]) for k, v in metrics.items()}
-                        progress_log.write(
-                            {
-                                "iteration": iteration,
-                                "env_steps": iteration * steps_per_iteration,
-                                "wall_time_s": wall,
-                                "steps_per_s": steps_per_iteration / elapsed,
-                                **rows[i],
-                            }
-                        )
-                    lengths = metrics["episode/length"][np.isfinite(metrics["episode/length"])]
-                    bar.set_postfix(
-                        reward=f"{np.mean(metrics['rollout/reward']):.4f}",
-                        ep_len=f"{np.mean(lengths):.1f}" if lengths.size else "-",
-                        refresh=False,
-                    )
-                    train._advance_bar(bar, steps_per_iteration * len(flat), last=iteration >= total)
-                    stopped = train._stop_reason(requests, max_minutes, started, max(slowest, elapsed))
-                    if iteration % run.checkpoint_every == 0 or iteration == total or stopped:
-                        t_save = time.perf_counter()
-                        save(finished=iteration == total)
-                        elapsed += time.perf_counter() - t_save
-                    slowest = max(slowest, elapsed)
-                    if on_iteration is not None:
-                        on_iteration(iteration, metrics)
-                    if stopped:
-                        break
-            finally:
-                bar.close()
+        def record(state, iteration: int, metrics: dict, elapsed: float) -> None:
+            wall = wall_before + time.perf_counter() - started
+            for i, progress_log in enumerate(logs):
+                rows[i] = {k: float(v[i]) for k, v in metrics.items()}
+                progress_log.write(
+                    {
+                        "iteration": iteration,
+                        "env_steps": iteration * steps_per_iteration,
+                        "wall_time_s": wall,
+                        "steps_per_s": steps_per_iteration / elapsed,
+                        **rows[i],
+                    }
+                )
+            lengths = metrics["episode/length"][np.isfinite(metrics["episode/length"])]
+            bar.set_postfix(
+                reward=f"{np.mean(metrics['rollout/reward']):.4f}",
+                ep_len=f"{np.mean(lengths):.1f}" if lengths.size else "-",
+                refresh=False,
+            )
+
+        state, iteration, _, train_s, stopped = train.run_iterations(
+            update,
+            state,
+            iteration=iteration,
+            total=total,
+            checkpoint_every=run.checkpoint_every,
+            started=started,
+            max_minutes=max_minutes,
+            bar=bar,
+            bar_steps=steps_per_iteration * len(flat),
+            host_metrics=lambda m: {k: np.asarray(v, np.float64) for k, v in m.items()},
+            check=lambda s, m, i: _check_finite(s, m, i, dirs, last_saved),
+            record=record,
+            save=save,
+            on_iteration=on_iteration,
+        )
     finally:
         for c in checkpointers:
             c.close()

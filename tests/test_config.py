@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from mjx_gait import checkpoint, config, train
+from mjx_gait import checkpoint, config, ppo, train
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 RUNS = [RESULTS / name for name in ("baseline", "baseline_paper_rules") if (RESULTS / name).is_dir()]
@@ -122,3 +122,13 @@ def test_each_knob_has_one_source():
     args = train.build_parser().parse_args([])
     made = train._make_run_config(args, train._ppo_config(args, None), "baseline", 1.0, False, None)
     assert made.env.episode_length == config.PRESET_EPISODE_LENGTHS[config.DEFAULT_PRESET] == 50
+
+
+def test_num_envs_keeps_the_recipes_adam_steps_per_iteration():
+    # walk: 4096 x 16 = 65536 samples in minibatches of 4096 -> 16 minibatches; at 16384 envs the same 16
+    # minibatches hold 16384 x 16 / 16 = 16384 samples each.
+    walk = ppo.PRESETS["walk"]
+    wide = walk.with_num_envs(16384)
+    assert (wide.num_envs, wide.minibatch_size, wide.num_minibatches) == (16384, 16384, 16)
+    assert dataclasses.replace(wide, num_envs=4096, minibatch_size=4096) == walk
+    assert ppo.PRESETS["tiny"].with_num_envs(1).minibatch_size >= 1
