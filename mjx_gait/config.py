@@ -34,7 +34,16 @@ EXO_ALPHA = 0.5
 
 # Fields that may differ between a checkpoint and the run resuming it: they do not change what is
 # computed after the restore (`init_checkpoint` was only read at the start; the others are bookkeeping).
-RESUMABLE_FIELDS = ("init_checkpoint", "checkpoint_every", "keep_checkpoints", "checkpoint_env_state")
+RESUMABLE_FIELDS = (
+    "init_checkpoint",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "checkpoint_env_state",
+    # Initialization only: a resumed run keeps the networks it trained.
+    "ppo.network.log_std_init",
+    "ppo.network.initial_mean",
+    "ppo.network.agent_log_std_init",
+)
 
 DEFAULT_PRESET = "tiny"
 """The `ppo.PRESETS` entry of a `RunConfig` without `ppo` (and of the training CLI)."""
@@ -328,12 +337,13 @@ def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def config_differences(
     stored: Mapping[str, Any], requested: Mapping[str, Any], ignore: tuple[str, ...] = ()
 ) -> list[str]:
-    """`"field: stored X, requested Y"` for every differing (dotted) field not in `ignore`."""
+    """`"field: stored X, requested Y"` for every differing (dotted) field not in `ignore` (nor inside a
+    mapping named there)."""
     a, b = flatten(_jsonable(stored)), flatten(_jsonable(requested))
     missing = object()
     out = []
     for name in sorted(set(a) | set(b)):
-        if name in ignore:
+        if any(name == i or name.startswith(i + ".") for i in ignore):  # a field, or all of a mapping
             continue
         x, y = a.get(name, missing), b.get(name, missing)
         if not _same(x, y):

@@ -55,6 +55,13 @@ class NetworkConfig:
     """Initial log standard deviation of every actor (SB3/MyoAssist: 0)."""
     squash_mean: bool = True
     """tanh on the actor mean, as MyoAssist's actor heads."""
+    initial_mean: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    """Initial action mean per agent, in (-1, 1) action units (the output layer's bias; through tanh when
+    `squash_mean`); agents not named start at 0, as SB3/MyoAssist. The exo's action 0 is -50 N·m (its ctrl
+    (a - 1) / 2 spans [-1, 0]), so a fresh exo actor at 0 imposes assistance; near 1 it starts near zero
+    torque and learns to assist."""
+    agent_log_std_init: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    """`log_std_init` per agent where it differs from the common one."""
 
     def __post_init__(self):
         if self.activation not in ACTIVATIONS:
@@ -75,6 +82,20 @@ class NetworkConfig:
             raise ValueError(f"log_std_init={self.log_std_init!r}; must be a finite number")
         if not isinstance(self.squash_mean, bool):
             raise ValueError(f"squash_mean={self.squash_mean!r}; must be true or false")
+        for name, table, ok, allowed in (
+            ("initial_mean", self.initial_mean, lambda v: -1.0 < v < 1.0, "a number in (-1, 1)"),
+            ("agent_log_std_init", self.agent_log_std_init, np.isfinite, "a finite number"),
+        ):
+            if not isinstance(table, Mapping):
+                raise ValueError(f"{name}={table!r}; must map agent names to numbers, e.g. {{'exo': 0.9}}")
+            for agent, value in table.items():
+                number = isinstance(value, int | float) and not isinstance(value, bool)
+                if agent not in sizes or not (number and ok(value)):
+                    raise ValueError(
+                        f"{name}[{agent!r}]={value!r}; must be {allowed} for an agent of "
+                        f"actor_hidden_sizes ({sorted(sizes)})"
+                    )
+
 
 
 def _check_widths(name: str, sizes) -> None:
@@ -168,9 +189,23 @@ class PPONetworks:
         return params
 
 
-def _make_network(module: linen.Module, obs_size: int) -> Network:
+def _make_network(module: linen.Module, obs_size: int, head_bias: float = 0.0) -> Network:
     dummy_obs = jnp.zeros((1, obs_size))
-    return Network(init=lambda rng: module.init(rng, dummy_obs), apply=module.apply)
+
+    def init(rng):
+        params = module.init(rng, dummy_obs)
+        if head_bias:  # the last Dense of the MLP: same tree as at bias 0, so checkpoints and transfers match
+            mlp = params["params"]["mlp"]
+            last = max(mlp, key=lambda name: int(name.rsplit("_", 1)[1]))
+            mlp[last]["bias"] = jnp.full_like(mlp[last]["bias"], head_bias)
+        return params
+
+    return Network(init=init, apply=module.apply)
+
+
+def _head_bias(mean: float, squash_mean: bool) -> float:
+    """The output bias that puts the initial action mean at `mean` (the head's kernel starts near 0)."""
+    return float(np.arctanh(mean)) if squash_mean else float(mean)
 
 
 def make_ppo_networks(
@@ -180,10 +215,22 @@ def make_ppo_networks(
     actor_hidden_sizes: Mapping[str, Sequence[int]],
     critic_hidden_sizes: Sequence[int],
     activation: str = "tanh",
-    log_std_init: float = 0.0,
+    log_std_init: float | Mapping[str, float] = 0.0,
     squash_mean: bool = True,
+    initial_mean: Mapping[str, float] | None = None,
 ) -> PPONetworks:
-    """Build one `GaussianActor` per agent (all reading the same policy observation) and one critic."""
+    """Build one `GaussianActor` per agent (all reading the same policy observation) and one critic.
+
+    `log_std_init` may be one value or one per agent; `initial_mean[agent]` (default 0) sets the action
+    head's initial bias so that agent's mean action starts there (`NetworkConfig.initial_mean`)."""
+    initial_mean = dict(initial_mean or {})
+    per_agent = isinstance(log_std_init, Mapping)
+    log_stds = dict(log_std_init) if per_agent else {}
+    unknown = sorted((set(initial_mean) | set(log_stds)) - set(agent_action_sizes))
+    if unknown:
+        raise ValueError(
+            f"initial mean or log-std for agent(s) {unknown}, not among {sorted(agent_action_sizes)}"
+        )
     if CRITIC in agent_action_sizes:
         raise ValueError(f"agent name {CRITIC!r} is reserved for the shared critic; rename that agent")
     missing = [name for name in agent_action_sizes if name not in actor_hidden_sizes]
@@ -199,10 +246,11 @@ def make_ppo_networks(
                 action_size=int(size),
                 hidden_sizes=tuple(actor_hidden_sizes[name]),
                 activation=activation,
-                log_std_init=log_std_init,
+                log_std_init=float(log_stds.get(name, 0.0) if per_agent else log_std_init),
                 squash_mean=squash_mean,
             ),
             policy_obs_size,
+            head_bias=_head_bias(initial_mean.get(name, 0.0), squash_mean),
         )
         for name, size in agent_action_sizes.items()
     }

@@ -193,7 +193,11 @@ PRESETS: dict[str, PPOConfig] = {
         learning_rate=3e-4,
         reward_scaling=10.0,
         max_grad_norm=1.0,
-        network=networks.NetworkConfig(log_std_init=-1.0),
+        # The exo actor starts near zero torque (mean action 0.95, std 0.14: -4 N·m on average) where
+        # SB3's init (mean 0, std 0.37) would impose -50 N·m; an alpha-1 run has no exo actor.
+        network=networks.NetworkConfig(
+            log_std_init=-1.0, initial_mean={"exo": 0.95}, agent_log_std_init={"exo": -2.0}
+        ),
     ),
     # Seconds on a CPU: for tests and CI.
     "tiny": PPOConfig(
@@ -313,8 +317,9 @@ def make_networks(env: Env, config: PPOConfig) -> networks.PPONetworks:
         actor_hidden_sizes=net.actor_hidden_sizes,
         critic_hidden_sizes=net.critic_hidden_sizes,
         activation=net.activation,
-        log_std_init=net.log_std_init,
+        log_std_init={name: net.agent_log_std_init.get(name, net.log_std_init) for name in layout},
         squash_mean=net.squash_mean,
+        initial_mean={name: m for name, m in net.initial_mean.items() if name in layout},
     )
 
 

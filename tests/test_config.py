@@ -48,7 +48,9 @@ def test_old_layout_is_read_with_identical_values(old):
     assert old == untouched  # migrate works on a copy
     new = config.to_dict(run)
     assert new["env"]["episode_length"] == old["ppo"]["episode_length"] == 1000
-    assert new["ppo"]["network"] == {name: old["ppo"][name] for name in NETWORK_FIELDS}
+    assert new["ppo"]["network"] == {
+        **{name: old["ppo"][name] for name in NETWORK_FIELDS}, "initial_mean": {}, "agent_log_std_init": {}
+    }  # the two added since, at their defaults: SB3's start, as those runs had
     assert run.ppo.network.log_std_init == -1.0 and run.ppo.network.actor_hidden_sizes["exo"] == (32, 8)
     assert "episode_length" not in new["ppo"] and "timestep" not in new["env"]["model"]
     assert new["env"]["sim_dt"] == old["env"]["model"]["timestep"]  # the step the run was simulated at
@@ -57,7 +59,9 @@ def test_old_layout_is_read_with_identical_values(old):
     flat = config.flatten(new)
     assert {name: flat.get(name) for name in expected} == expected
     added = set(flat) - set(expected)
-    assert added <= {"env.max_pelvis_lag"} and all(flat[name] is None for name in added)
+    defaults = {"env.max_pelvis_lag": None, "ppo.network.initial_mean": {}}
+    defaults["ppo.network.agent_log_std_init"] = {}
+    assert added <= set(defaults) and all(flat[name] == defaults[name] for name in added)
     # Today's layout passes through unchanged and round-trips.
     assert config.migrate(new) == new
     assert config.run_config_from_dict(json.loads(json.dumps(new))) == run
@@ -83,6 +87,12 @@ def test_old_layout_resumes_with_the_command_that_trained_it(old, run_dir):
     assert config.resume_differences(old, other) == [
         "ppo.network.critic_hidden_sizes: stored [64, 64], requested [32]"
     ]
+    # Initialization-only fields are not compared: the walk preset's exo start (added after these runs)
+    # and another initial log-std; a resumed run keeps the networks it trained.
+    assert requested.ppo.network.initial_mean == {"exo": 0.95} and "initial_mean" not in old["ppo"]
+    network = dataclasses.replace(requested.ppo.network, log_std_init=0.0, agent_log_std_init={"human": 1.0})
+    other = dataclasses.replace(requested, ppo=dataclasses.replace(requested.ppo, network=network))
+    assert config.resume_differences(old, other) == []
     longer = dataclasses.replace(requested, env=dataclasses.replace(requested.env, episode_length=300))
     assert config.resume_differences(old, longer) == ["env.episode_length: stored 1000, requested 300"]
 
@@ -112,7 +122,8 @@ def test_each_knob_has_one_source():
     run = config.RunConfig()  # raised before: its env and PPO defaults disagreed on the episode length
     assert "episode_length" not in config.to_dict(run)["ppo"]
     assert "timestep" not in config.to_dict(run)["env"]["model"]
-    assert set(config.to_dict(run)["ppo"]["network"]) == set(NETWORK_FIELDS)
+    network_fields = {*NETWORK_FIELDS, "initial_mean", "agent_log_std_init"}
+    assert set(config.to_dict(run)["ppo"]["network"]) == network_fields
     for name in NETWORK_FIELDS:
         assert name not in config.to_dict(run)["ppo"]
     # The CLI's time limit per preset is the env's field; --episode-length sets it there.

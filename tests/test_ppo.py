@@ -255,7 +255,9 @@ def test_network_config_is_frozen_and_nested_in_ppo():
     assert net.actor_hidden_sizes == {"human": (64, 64), "exo": (32, 8)}
     assert net.critic_hidden_sizes == (64, 64)
     assert ppo.PPOConfig().network == net
-    assert ppo.PRESETS["walk"].network == networks.NetworkConfig(log_std_init=-1.0)
+    assert ppo.PRESETS["walk"].network == networks.NetworkConfig(
+        log_std_init=-1.0, initial_mean={"exo": 0.95}, agent_log_std_init={"exo": -2.0}
+    )
     with pytest.raises(dataclasses.FrozenInstanceError):
         net.activation = "relu"
     for name in ("actor_hidden_sizes", "critic_hidden_sizes", "activation", "log_std_init", "squash_mean"):
@@ -526,3 +528,51 @@ def test_release_constant_features_passes_new_values_through_unscaled():
     # Later updates keep it finite and near unscaled (std from summed_variance / count = 1).
     updated = running_statistics.update(released, {"critic": jnp.asarray(batch * [1.0, 0.5])})
     assert 0.5 < float(updated.std["critic"][1]) <= 1.0
+
+
+def _clipped_normal_mean(mu: float, sigma: float) -> float:
+    """E[clip(N(mu, sigma), -1, 1)] by hand: mu less the mass pushed back from above 1, plus from below -1."""
+    from math import erf, exp, pi, sqrt
+
+    pdf = lambda z: exp(-0.5 * z * z) / sqrt(2 * pi)  # noqa: E731
+    tail = lambda z: 0.5 * (1 - erf(z / sqrt(2)))  # noqa: E731  P(Z > z)
+    above = lambda d: sigma * (pdf(d) - d * tail(d))  # noqa: E731  E[max(X - edge, 0)], d = distance / sigma
+    return mu - above((1 - mu) / sigma) + above((1 + mu) / sigma)
+
+
+@pytest.mark.parametrize(("preset", "mu", "sigma"), [("walk", 0.95, math.exp(-2.0)), ("paper", 0.0, 1.0)])
+def test_a_fresh_exo_actor_starts_where_its_preset_says(exo_env, preset, mu, sigma):
+    # walk: mean action 0.95, std e^-2 -> E[clip] 0.9174 -> ctrl (a - 1) / 2 = -0.041 -> -4.1 N·m;
+    # paper (SB3/MyoAssist's init): mean 0, std 1 -> ctrl -0.5 -> -50 N·m, assistance imposed.
+    config = ppo.PRESETS[preset]
+    layout = ppo.agent_layout(exo_env)
+    params = ppo.make_networks(exo_env, config).init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4096, *exo_env.observation_size["state"]))
+    nets = ppo.make_networks(exo_env, config)
+    mean, log_std = nets.actors["exo"].apply(params["exo"], obs)
+    np.testing.assert_allclose(np.asarray(mean), mu, atol=0.03)  # the head kernel starts small, not 0
+    np.testing.assert_allclose(np.exp(np.asarray(log_std)), sigma, rtol=1e-6)
+    human_mean, _ = nets.actors["human"].apply(params["human"], obs)
+    assert np.abs(np.asarray(human_mean)).max() < 0.05  # the human actor keeps SB3's mean-0 start
+    raw = networks.gaussian_sample(jax.random.PRNGKey(2), jnp.repeat(mean, 8, axis=0), log_std)
+    action = jnp.zeros((raw.shape[0], exo_env.action_size)).at[:, layout["exo"]].set(raw)
+    torque = jax.vmap(exo_env._ctrl)(networks.postprocess_action(action))[:, exo_env._exo_id] * 100.0
+    expected = 100.0 * (_clipped_normal_mean(mu, sigma) - 1.0) / 2.0
+    standard_error = float(np.std(torque)) / math.sqrt(torque.size)
+    measured = float(np.mean(torque))
+    assert abs(measured - expected) < 4 * standard_error + 0.1, (measured, expected)
+    assert (expected > -4.2 and expected < -4.0) if preset == "walk" else abs(expected + 50.0) < 1e-9
+
+
+def test_initial_means_and_log_stds_are_checked():
+    with pytest.raises(ValueError, match=r"initial_mean\['exo'\]=1.0; must be a number in \(-1, 1\)"):
+        networks.NetworkConfig(initial_mean={"exo": 1.0})
+    message = r"agent_log_std_init\['critic'\]=0.0; must be a finite number for an agent of "
+    with pytest.raises(ValueError, match=message + r"actor_hidden_sizes \(\['exo', 'human'\]\)"):
+        networks.NetworkConfig(agent_log_std_init={"critic": 0.0})
+    with pytest.raises(ValueError, match=r"initial_mean\['exoo'\]=0.9"):
+        networks.NetworkConfig(initial_mean={"exoo": 0.9})
+    with pytest.raises(ValueError, match=r"initial_mean=0.5; must map agent names"):
+        networks.NetworkConfig(initial_mean=0.5)
+    with pytest.raises(ValueError, match=r"agent\(s\) \['exoo'\], not among \['human'\]"):
+        networks.make_ppo_networks(4, 4, {"human": 2}, {"human": (8,)}, (8,), initial_mean={"exoo": 0.5})
