@@ -322,6 +322,76 @@ def write_table1(results, out_dir) -> tuple[Path, Path]:
     return md_path, csv_path
 
 
+def seed_rows(
+    by_seed: Mapping[Condition, Iterable[ConditionResult]], level: float = 0.95
+) -> list[dict[str, Any]]:
+    """Table 1 over training seeds: per condition and quantity (`table1_rows`), the mean over seeds of
+    each seed's value (its mean over envs), the half-width of its `level` confidence interval (Student t
+    with n - 1 degrees of freedom, times the SD over seeds / sqrt(n); None below 2 seeds), the SD over
+    seeds, n (seeds with a finite value) and the paper's value. Seeds where a quantity is NaN (their
+    envs fell before a gait cycle) are left out of that quantity and counted in `n_seeds`."""
+    from scipy import stats
+
+    rows = []
+    for cond, results in by_seed.items():
+        per_seed = [{row["quantity"]: row for row in table1_rows([r])} for r in results]
+        for quantity in dict.fromkeys(q for one in per_seed for q in one):
+            first = next(one[quantity] for one in per_seed if quantity in one)
+            values = np.array([one[quantity]["ours"] if quantity in one else np.nan for one in per_seed])
+            finite = values[np.isfinite(values)]
+            n = int(finite.size)
+            sd = float(np.std(finite, ddof=1)) if n >= 2 else None
+            half = float(stats.t.ppf(0.5 + level / 2, n - 1) * sd / np.sqrt(n)) if n >= 2 else None
+            rows.append(
+                dict(
+                    condition=cond.label,
+                    quantity=first["quantity"],
+                    unit=first["unit"],
+                    mean=float(np.mean(finite)) if n else float("nan"),
+                    ci_half_width=half,
+                    sd_over_seeds=sd,
+                    n=n,
+                    n_seeds=len(per_seed),
+                    paper=first["paper"],
+                    level=level,
+                )
+            )
+    return rows
+
+
+def write_seed_table(by_seed: Mapping[Condition, Iterable[ConditionResult]], out_dir) -> tuple[Path, Path]:
+    """table1_seeds.csv (`seed_rows`) and table1_seeds.md: every Table 1 quantity as mean ± 95 % CI over
+    training seeds, beside the paper's single value (the paper reports no seeds)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = seed_rows(by_seed)
+    csv_path = out_dir / "table1_seeds.csv"
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["condition"])
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({k: "" if v is None else v for k, v in r.items()})
+    lines = [
+        "# Table 1 over training seeds",
+        "",
+        "Ours: mean over seeds of each seed's mean over envs, ± the half-width of the 95 % confidence",
+        f"interval (Student t, n - 1 degrees of freedom; n = seeds with a value). Paper: {CITATION}",
+        "",
+        "| Condition | Quantity | Ours (mean ± 95 % CI) | n seeds | Paper |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        unit = f" [{r['unit']}]" if r["unit"] else ""
+        spec = ".3f" if r["quantity"].endswith("_r") else ".1f" if r["unit"] != "m/s" else ".2f"
+        paper = "–" if r["paper"] is None else format(r["paper"], spec)
+        ours = _fmt(r["mean"], spec, r["ci_half_width"])
+        seeds = f"{r['n']}/{r['n_seeds']}"
+        lines.append(f"| {r['condition']} | {r['quantity']}{unit} | {ours} | {seeds} | {paper} |")
+    md_path = out_dir / "table1_seeds.md"
+    md_path.write_text("\n".join(lines) + "\n")
+    return md_path, csv_path
+
+
 __all__ = [
     "METRIC_FIELDS",
     "ConditionResult",
@@ -331,7 +401,9 @@ __all__ = [
     "mean_sd",
     "pool_mean_std",
     "save_results",
+    "seed_rows",
     "summarize_condition",
     "table1_rows",
+    "write_seed_table",
     "write_table1",
 ]

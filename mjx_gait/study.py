@@ -18,6 +18,7 @@ import numpy as np
 from mjx_gait import checkpoint
 from mjx_gait import evaluate as evaluate_lib
 from mjx_gait import metrics as metrics_lib
+from mjx_gait import results as results_lib
 from mjx_gait.env import EnvConfig, GaitEnv
 from mjx_gait.paper import Condition
 
@@ -53,9 +54,10 @@ def find_study(paths: Sequence[str | os.PathLike] | None = None) -> tuple[Path |
     return None, {}
 
 
-def study_runs(base: Path) -> dict[Condition, Path]:
-    """The run directories with a checkpoint directly under `base`, by condition (first one wins)."""
-    found: dict[Condition, Path] = {}
+def study_seed_runs(base: Path) -> dict[Condition, list[Path]]:
+    """Every run directory with a checkpoint directly under `base`, by condition, in name order: one per
+    training seed (`train --alphas A,B --seeds N` writes `<stage>_<alpha>_seed<s>`)."""
+    found: dict[Condition, list[Path]] = {}
     if not Path(base).is_dir():
         return found
     for run_dir in sorted(p for p in Path(base).iterdir() if p.is_dir()):
@@ -64,8 +66,13 @@ def study_runs(base: Path) -> dict[Condition, Path]:
         env = (checkpoint.read_run_config(run_dir) or {}).get("env", {})
         alpha = env.get("alpha")
         if isinstance(alpha, int | float):  # per-muscle weakness is not one of the paper's conditions
-            found.setdefault(Condition(alpha, bool(env.get("exo"))), run_dir)
+            found.setdefault(Condition(alpha, bool(env.get("exo"))), []).append(run_dir)
     return found
+
+
+def study_runs(base: Path) -> dict[Condition, Path]:
+    """The first run directory (in name order) of each condition under `base` (`study_seed_runs`)."""
+    return {cond: runs[0] for cond, runs in study_seed_runs(base).items()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +85,11 @@ class StudyEvaluation:
     evaluations: tuple[evaluate_lib.Evaluation, ...]
     sweep_evaluations: tuple[evaluate_lib.Evaluation, ...]
     sources: dict[Condition, str]
+    by_seed: dict[Condition, tuple[results_lib.ConditionResult, ...]] = dataclasses.field(
+        default_factory=dict
+    )
+    """Per condition with more than one training seed, every seed's result (the first is the one in
+    `evaluations`); `results.write_seed_table` turns them into Table 1 with confidence intervals."""
 
     @property
     def conditions(self) -> list[evaluate_lib.ConditionEvaluation]:
@@ -108,6 +120,7 @@ def evaluate_study(
     record_frames: bool = True,
     impl: str | None = None,
     log: Callable[[str], None] = print,
+    seed_runs: Mapping[Condition, Sequence[str | os.PathLike]] | None = None,
 ) -> StudyEvaluation:
     """Evaluate each of `conditions` with its run's checkpoint, or with the zero policy where `runs` has
     none, and the alpha `sweep` (the alpha-1 checkpoint, else the zero policy; none if sweep is empty).
@@ -115,7 +128,11 @@ def evaluate_study(
     One env is built per (exo, stored env config) and each condition runs at its strength as a batched
     model parameter, so checkpoints of one layout (e.g. every unassisted strength) share one compiled
     rollout; the zero policy runs every unassisted strength it serves in one call and the exo ones in
-    another. impl overrides the stored MJX implementation."""
+    another. impl overrides the stored MJX implementation.
+
+    `seed_runs[condition]` (e.g. `study_seed_runs`) lists every training seed's run of a condition; each
+    one other than `runs[condition]` is evaluated the same way (same envs, reset keys and compiled
+    rollout) into `StudyEvaluation.by_seed`."""
     envs: dict[EnvConfig, GaitEnv] = {}
 
     def env_for(config: EnvConfig) -> GaitEnv:
@@ -133,7 +150,7 @@ def evaluate_study(
         log(timing_line(ev))
         return ev
 
-    evaluations, sweeps, sources = [], [], {}
+    evaluations, sweeps, sources, by_seed = [], [], {}, {}
     for cond in conditions:
         if cond not in runs:
             continue
@@ -143,6 +160,14 @@ def evaluate_study(
         loaded = checkpoint.policy_from_networks(networks, env)
         evaluations.append(run(loaded, env, [cond.alpha], str(runs[cond])))
         sources[cond] = str(runs[cond])
+        others = [Path(p) for p in (seed_runs or {}).get(cond, ()) if Path(p) != Path(runs[cond])]
+        if others:
+            seeds = [evaluations[-1].conditions[0].result]
+            for other in others:
+                log(f"{cond.label}: evaluating seed run {other}")
+                loaded = checkpoint.policy_from_networks(checkpoint.restore_networks(other), env)
+                seeds.append(run(loaded, env, [cond.alpha], str(other)).conditions[0].result)
+            by_seed[cond] = tuple(seeds)
     baseline = runs.get(Condition(1.0))
     if baseline is not None and len(sweep):
         networks = checkpoint.restore_networks(baseline)
@@ -170,7 +195,7 @@ def evaluate_study(
             sources.update({c.condition: "policy=zero" for c in keep})
     order = {c: i for i, c in enumerate(conditions)}
     evaluations.sort(key=lambda ev: min(order[c.condition] for c in ev.conditions))
-    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources)
+    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources, by_seed)
 
 
 def timing_line(ev: evaluate_lib.Evaluation) -> str:
@@ -184,9 +209,13 @@ def timing_line(ev: evaluate_lib.Evaluation) -> str:
 
 
 def write_study(study: StudyEvaluation, out_dir, *, video: bool = False) -> dict[str, Path]:
-    """`evaluate.write_results` of the conditions into out_dir and of the sweep into out_dir/sweep."""
+    """`evaluate.write_results` of the conditions into out_dir (with table1_seeds.md/.csv where a
+    condition has several training seeds) and of the sweep into out_dir/sweep."""
     out = Path(out_dir)
     written = evaluate_lib.write_results(study.evaluations, out, video=video) if study.evaluations else {}
+    if study.by_seed:
+        md, table = results_lib.write_seed_table(study.by_seed, out)
+        written["table1_seeds.md"], written["table1_seeds.csv"] = md, table
     if study.sweep_evaluations:
         swept = evaluate_lib.write_results(study.sweep_evaluations, out / "sweep", sweep=True)
         written.update({f"sweep/{k}": v for k, v in swept.items()})
@@ -251,6 +280,7 @@ __all__ = [
     "study_candidates",
     "study_note",
     "study_runs",
+    "study_seed_runs",
     "timing_line",
     "write_study",
 ]

@@ -107,6 +107,8 @@ def test_members_are_ordinary_run_directories(batched_dir, tmp_path):
     # The study finder keys runs by condition: seed 0 of each (the first in name order).
     found = study.study_runs(batched_dir)
     assert found == {Condition(a): batched_dir / f"weakness_{a:.2f}_seed0" for a in ALPHAS}
+    every = study.study_seed_runs(batched_dir)  # every seed, for Table 1 over seeds
+    assert every == {Condition(a): [batched_dir / f"weakness_{a:.2f}_seed{s}" for s in SEEDS] for a in ALPHAS}
     # One member continues alone with the single-run CLI.
     member = tmp_path / "member"
     shutil.copytree(batched_dir / "weakness_0.75_seed1", member)

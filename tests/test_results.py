@@ -1,6 +1,7 @@
 """Tests of mjx_gait.results: the pooling formula (numpy and jax), condition summaries, Table 1, JSON."""
 
 import csv
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -190,3 +191,28 @@ def test_results_json_roundtrip(tmp_path):
     np.testing.assert_allclose(back[1].exo_torque_mean, res[1].exo_torque_mean)
     np.testing.assert_allclose(back[0].metrics["rom_si"], res[0].metrics["rom_si"])
     assert back[0].exo_torque_mean is None and back[0].speed == 0.98
+
+
+def test_seed_table_by_hand(tmp_path):
+    # Three seeds at alpha 0.5 with ankle SI -20, -25, -33 %: mean -26, SD over seeds
+    # sqrt(((6)^2 + 1^2 + 7^2) / 2) = sqrt(43) = 6.557; t(0.975, 2 dof) = 4.3027 -> half-width
+    # 4.3027 * 6.557 / sqrt(3) = 16.29. One seed that fell (speed NaN) is left out of the speed only.
+    seeds = [fake_result(Condition(0.5), rom_si=(0.0, 0.0, si)) for si in (-0.20, -0.25, -0.33)]
+    fell = dataclasses.replace(seeds[2], speed=float("nan"))
+    by_seed = {Condition(0.5): [seeds[0], seeds[1], fell], Condition(1.0): [fake_result(Condition(1.0))]}
+    rows = {(r["condition"], r["quantity"]): r for r in results.seed_rows(by_seed)}
+    ankle = rows[("alpha=0.50", "ankle_si")]
+    assert (ankle["n"], ankle["n_seeds"]) == (3, 3)
+    np.testing.assert_allclose([ankle["mean"], ankle["sd_over_seeds"]], [-26.0, np.sqrt(43.0)], rtol=1e-12)
+    np.testing.assert_allclose(ankle["ci_half_width"], 4.302652729911275 * np.sqrt(43.0 / 3.0), rtol=1e-9)
+    assert ankle["paper"] == -25.8
+    speed = rows[("alpha=0.50", "speed")]
+    assert (speed["n"], speed["n_seeds"], speed["mean"]) == (2, 3, 0.98) and speed["ci_half_width"] == 0.0
+    one = rows[("alpha=1.00", "ankle_si")]
+    assert one["n"] == 1 and one["ci_half_width"] is None and one["sd_over_seeds"] is None
+    md, csv_path = results.write_seed_table(by_seed, tmp_path)
+    text = md.read_text()
+    assert "| alpha=0.50 | ankle_si [%] | -26.0±16.3 | 3/3 | -25.8 |" in text
+    assert "| alpha=0.50 | speed [m/s] | 0.98±0.00 | 2/3 | 0.99 |" in text
+    with csv_path.open(newline="") as f:
+        assert len(list(csv.DictReader(f))) == len(rows)

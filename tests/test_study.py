@@ -5,6 +5,7 @@ networks on the CPU (the alpha sweep: the params as arguments of the compiled ro
 for the missing condition, and the files written.
 """
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 from mjx_gait import evaluate as ev
 from mjx_gait import metrics, study
+from mjx_gait import results as results_lib
 from mjx_gait.paper import Condition
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -63,3 +65,45 @@ def test_cli_study_needs_a_folder(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         ev.main(["--study", str(tmp_path / "nope"), "--output-dir", str(tmp_path / "out")])
     assert exc.value.code == 2 and "--study" in capsys.readouterr().err
+
+
+def test_every_seed_run_is_evaluated_once_into_the_seed_table(tmp_path, monkeypatch):
+    # The wiring of training seeds (the evaluator itself is tested in test_evaluate.py): a second "seed"
+    # of the baseline, a stand-in evaluator that records what it ran and returns a result per call.
+    import shutil
+    import types
+
+    seed1 = tmp_path / "baseline_seed1"
+    shutil.copytree(RESULTS / "baseline", seed1, ignore=shutil.ignore_patterns("*.png", "progress.csv"))
+    calls = []
+
+    def fake_evaluate(policy, env, n_envs, seconds, *, alphas, source, **kwargs):
+        calls.append((source, tuple(alphas), n_envs, kwargs["seed"]))
+        speed = 1.0 + 0.1 * len(calls)
+        cond = Condition(alphas[0])
+        result = dataclasses.replace(_blank_result(cond), speed=speed)
+        timing = types.SimpleNamespace(compile_s=0.0, compile_cached=True, run_s=0.0, env_seconds_per_s=1.0,
+                                       batch=n_envs, device="cpu")  # fmt: skip
+        conditions = (types.SimpleNamespace(condition=cond, result=result),)
+        return types.SimpleNamespace(conditions=conditions, timing=timing, n_envs=n_envs, seconds=seconds)
+
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    runs = {Condition(1.0): RESULTS / "baseline"}
+    seed_runs = {Condition(1.0): [RESULTS / "baseline", seed1]}
+    evaluated = study.evaluate_study(runs, [Condition(1.0)], [], 4, 1.0, seed=(0, 1), seed_runs=seed_runs,
+                                     log=lambda _: None)  # fmt: skip
+    assert calls == [(str(RESULTS / "baseline"), (1.0,), 4, (0, 1)), (str(seed1), (1.0,), 4, (0, 1))]
+    assert [r.speed for r in evaluated.by_seed[Condition(1.0)]] == [1.1, 1.2]
+    rows = {r["quantity"]: r for r in results_lib.seed_rows(evaluated.by_seed)}
+    assert rows["speed"]["n"] == 2 and abs(rows["speed"]["mean"] - 1.15) < 1e-12
+
+
+def _blank_result(cond):
+    nan2, nan3 = np.full(2, np.nan), np.full(3, np.nan)
+    metric = {"toe_off_pct": nan2, "rom_si": nan3, "corr": nan3, "stance_asym": np.array(np.nan)}
+    curves = np.zeros((2, 3, 5))
+    return results_lib.ConditionResult(
+        condition=cond, n_envs=4, n_valid=4, metrics=metric, metrics_sd=metric, peak_force_mean=nan2,
+        peak_force_sd=nan2, n_cycles=np.zeros(2), cycle_angles_mean=curves, cycle_angles_sd=curves,
+        stance_force_mean=np.zeros((2, 5)), stance_force_sd=np.zeros((2, 5)),
+    )  # fmt: skip
