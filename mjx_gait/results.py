@@ -392,18 +392,110 @@ def write_seed_table(by_seed: Mapping[Condition, Iterable[ConditionResult]], out
     return md_path, csv_path
 
 
+# The paper's directions (Sec. III, Table 1) that the study checks: (claim, quantity, sense). Unassisted
+# conditions are ordered from strong to weak; "rises"/"falls" must hold between every neighbour.
+WEAKNESS_DIRECTIONS = (
+    ("|ankle ROM SI| grows with weakness", "abs_ankle_si", "rises"),
+    ("ankle r falls with weakness", "ankle_r", "falls"),
+    ("walking speed falls with weakness", "speed", "falls"),
+    ("peak force shifts to the left leg with weakness (left share of L + R)", "left_force_share", "rises"),
+)
+EXO_DIRECTIONS = (
+    ("the exo at alpha 0.5 lowers |ankle ROM SI|", "abs_ankle_si", "falls"),
+    ("the exo at alpha 0.5 raises ankle r", "ankle_r", "rises"),
+)
+
+
+def direction_values(result: ConditionResult) -> dict[str, float]:
+    """The quantities of the directions from one result: |ankle SI| (%), ankle r, speed (m/s), and the
+    left leg's share of the summed peak forces."""
+    left, right = (float(f) for f in result.peak_force_mean)
+    return {
+        "abs_ankle_si": abs(100.0 * float(result.metrics["rom_si"][2])),
+        "ankle_r": float(result.metrics["corr"][2]),
+        "speed": float("nan") if result.speed is None else float(result.speed),
+        "left_force_share": left / (left + right),
+    }
+
+
+def paper_direction_values() -> dict[Condition, dict[str, float]]:
+    """The same quantities from the paper's Table 1 and walking speeds (no speed for the exo row)."""
+    out = {}
+    for cond, row in TABLE1.items():
+        left, right = row.peak_force_mean
+        out[cond] = {
+            "abs_ankle_si": abs(row.si_pct[2]),
+            "ankle_r": row.r[2],
+            "speed": WALKING_SPEED.get(cond, float("nan")),
+            "left_force_share": left / (left + right),
+        }
+    return out
+
+
+def check_directions(values: Mapping[Condition, Mapping[str, float]]) -> list[dict[str, Any]]:
+    """Each direction: claim, holds (True/False; None where a condition or value it needs is missing or
+    NaN) and the values it compared, as [(condition label, value), ...]."""
+    out = []
+    weak = sorted((c for c in values if not c.exo), key=lambda c: -c.alpha)
+    for claim, key, sense in WEAKNESS_DIRECTIONS:
+        pairs = [(c.label, float(values[c][key])) for c in weak]
+        out.append(dict(claim=claim, holds=_monotone([v for _, v in pairs], sense), values=pairs))
+    base, exo = Condition(0.5), Condition(0.5, exo=True)
+    for claim, key, sense in EXO_DIRECTIONS:
+        pairs = [(c.label, float(values[c][key])) for c in (base, exo) if c in values]
+        holds = _monotone([v for _, v in pairs], sense) if len(pairs) == 2 else None
+        out.append(dict(claim=claim, holds=holds, values=pairs))
+    return out
+
+
+def _monotone(series: list[float], sense: str) -> bool | None:
+    if len(series) < 2 or not np.all(np.isfinite(series)):
+        return None
+    steps = np.diff(series)
+    return bool(np.all(steps > 0) if sense == "rises" else np.all(steps < 0))
+
+
+def write_directions(values: Mapping[Condition, Mapping[str, float]], out_dir) -> Path:
+    """directions.md: each of the paper's directions, whether ours holds (with the numbers), and whether
+    the paper's own Table 1 does."""
+    paper = {d["claim"]: d for d in check_directions(paper_direction_values())}
+    word = {True: "holds", False: "does not hold", None: "not measured"}
+    lines = [
+        "# The paper's directions",
+        "",
+        f"Ours against {CITATION}",
+        "",
+        "| Direction | Ours | Values (ours) | Paper |",
+        "|---|---|---|---|",
+    ]
+    for d in check_directions(values):
+        shown = ", ".join(f"{label} {v:.3g}" for label, v in d["values"])
+        theirs = word[paper[d["claim"]]["holds"]]
+        lines.append(f"| {d['claim']} | {word[d['holds']]} | {shown or '–'} | {theirs} |")
+    path = Path(out_dir) / "directions.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 __all__ = [
+    "EXO_DIRECTIONS",
     "METRIC_FIELDS",
+    "WEAKNESS_DIRECTIONS",
     "ConditionResult",
     "as_list",
+    "check_directions",
+    "direction_values",
     "condition_result",
     "load_results",
     "mean_sd",
+    "paper_direction_values",
     "pool_mean_std",
     "save_results",
     "seed_rows",
     "summarize_condition",
     "table1_rows",
+    "write_directions",
     "write_seed_table",
     "write_table1",
 ]

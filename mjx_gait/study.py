@@ -210,16 +210,35 @@ def timing_line(ev: evaluate_lib.Evaluation) -> str:
 
 def write_study(study: StudyEvaluation, out_dir, *, video: bool = False) -> dict[str, Path]:
     """`evaluate.write_results` of the conditions into out_dir (with table1_seeds.md/.csv where a
-    condition has several training seeds) and of the sweep into out_dir/sweep."""
+    condition has several training seeds, and directions.md: the paper's directions, ours and theirs) and
+    of the sweep into out_dir/sweep."""
     out = Path(out_dir)
     written = evaluate_lib.write_results(study.evaluations, out, video=video) if study.evaluations else {}
     if study.by_seed:
         md, table = results_lib.write_seed_table(study.by_seed, out)
         written["table1_seeds.md"], written["table1_seeds.csv"] = md, table
+    if study.conditions:
+        written["directions.md"] = results_lib.write_directions(direction_values(study), out)
     if study.sweep_evaluations:
         swept = evaluate_lib.write_results(study.sweep_evaluations, out / "sweep", sweep=True)
         written.update({f"sweep/{k}": v for k, v in swept.items()})
     return written
+
+
+def direction_values(study: StudyEvaluation) -> dict[Condition, dict[str, float]]:
+    """`results.direction_values` per condition: the mean over training seeds where there are several."""
+    out = {}
+    for c in study.conditions:
+        seeds = study.by_seed.get(c.condition, (c.result,))
+        each = [results_lib.direction_values(r) for r in seeds]
+        out[c.condition] = {k: _finite_mean([e[k] for e in each]) for k in each[0]}
+    return out
+
+
+def _finite_mean(values) -> float:
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else float("nan")
 
 
 def study_note(
@@ -272,6 +291,7 @@ def sources_table(study: StudyEvaluation) -> str:
 __all__ = [
     "STUDY_VARIABLE",
     "StudyEvaluation",
+    "direction_values",
     "evaluate_study",
     "find_study",
     "markdown_table",

@@ -216,3 +216,33 @@ def test_seed_table_by_hand(tmp_path):
     assert "| alpha=0.50 | speed [m/s] | 0.98±0.00 | 2/3 | 0.99 |" in text
     with csv_path.open(newline="") as f:
         assert len(list(csv.DictReader(f))) == len(rows)
+
+
+def test_the_papers_table_holds_its_own_directions_and_a_reversal_is_named(tmp_path):
+    # From the paper's Table 1: |ankle SI| 6.4 < 12.9 < 25.8 < 47.1 %, ankle r 0.974 > 0.961 > 0.948 > 0.889,
+    # speed 1.07 > 1.05 > 0.99 > 0.85 m/s, left share 1319.1 / 2741.5 = 0.481 < 0.601 < 0.615 < 0.628; with
+    # the exo at 0.5: |SI| 18.5 < 25.8 and r 0.966 > 0.948.
+    paper = results.paper_direction_values()
+    checks = results.check_directions(paper)
+    assert [d["holds"] for d in checks] == [True] * 6
+    np.testing.assert_allclose(paper[Condition(1.0)]["left_force_share"], 1319.1 / (1319.1 + 1422.4))
+    assert checks[0]["values"][0] == ("alpha=1.00", 6.4) and checks[0]["values"][-1] == ("alpha=0.25", 47.1)
+    # Ours, hand-made: the ankle r rises from 0.75 to 0.5 (one reversal fails the claim), no exo run, and a
+    # NaN speed (a condition that fell) leaves the speed unjudged.
+    ours = {c: dict(v) for c, v in paper.items() if not c.exo}
+    ours[Condition(0.5)]["ankle_r"] = 0.97
+    ours[Condition(0.25)]["speed"] = float("nan")
+    checks = {d["claim"]: d["holds"] for d in results.check_directions(ours)}
+    assert checks["ankle r falls with weakness"] is False
+    assert checks["walking speed falls with weakness"] is None
+    assert checks["|ankle ROM SI| grows with weakness"] is True
+    assert checks["the exo at alpha 0.5 lowers |ankle ROM SI|"] is None
+    text = results.write_directions(ours, tmp_path).read_text()
+    assert "| ankle r falls with weakness | does not hold | alpha=1.00 0.974, alpha=0.75 0.961, " in text
+    assert "| the exo at alpha 0.5 raises ankle r | not measured | alpha=0.50 0.97 | holds |" in text
+    # From a result: |SI| in %, the left share of the summed peak forces.
+    values = results.direction_values(fake_result(Condition(0.5)))
+    np.testing.assert_allclose(
+        [values["abs_ankle_si"], values["ankle_r"], values["speed"], values["left_force_share"]],
+        [25.8, 0.95, 0.98, 1700.0 / 2750.0],
+    )
