@@ -25,19 +25,25 @@ def random_controls(m: mujoco.MjModel, n_control: int, n_substeps: int, seed: in
 
 
 def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 40, seed: int = 0,
-                      impl: str = "jax") -> dict:
+                      impl: str = "jax", native: mujoco.MjModel | None = None) -> dict:
     """Max |qpos| and |qvel| differences between jit(vmap(mjx.step)) (one env) and mujoco.mj_step after
     each control step, with MJX's `impl` ("jax", or "warp" where warp-lang is installed).
 
+    `native` (default `m`) is the model native MuJoCo steps: another solver setting of the same model
+    (e.g. MJX at 2 iterations against native at the default) measures what the setting costs in accuracy.
     Runs in the dtype JAX is configured for (enable x64 for a float64 comparison; warp is float32).
     """
+    native = m if native is None else native
+    if (native.nq, native.nv, native.nu) != (m.nq, m.nv, m.nu):
+        raise ValueError(f"native model (nq, nv, nu) {(native.nq, native.nv, native.nu)} differs from "
+                         f"{(m.nq, m.nv, m.nu)}")
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
     from mjx_gait.env import per_env_capacity
 
-    d = standing_data(m)
+    d = standing_data(native)
     mx = mjx.put_model(m, impl=impl)
     if impl == "warp":
         ncon, njmax = per_env_capacity(m)
@@ -63,7 +69,7 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
     for c in ctrls:
         d.ctrl[:] = c
         for _ in range(n_substeps):
-            mujoco.mj_step(m, d)
+            mujoco.mj_step(native, d)
         dx = control_step(dx, jnp.asarray(c[None], dx.qpos.dtype))
         q, v = np.asarray(dx.qpos[0]), np.asarray(dx.qvel[0])
         finite &= bool(np.isfinite(q).all() and np.isfinite(v).all())

@@ -47,3 +47,9 @@ def test_float32_unstable_with_myosim_armature(exo):
     res = compare_to_native(build_model(exo=exo, path_point_armature=1e-5, mtp_armature=1e-5),
                             n_control=2, n_substeps=40)
     assert max(res["qpos_err"]) > 3e-2 or not res["finite"], res
+
+
+def test_native_model_of_another_layout_is_refused():
+    # compare_to_native(m, native=...) compares solver settings of one model, not two models.
+    with pytest.raises(ValueError, match=r"native model \(nq, nv, nu\) \(\d+, \d+, 26\) differs from"):
+        compare_to_native(build_model(exo=True), native=build_model(exo=False))
