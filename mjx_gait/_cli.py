@@ -184,7 +184,8 @@ def train_parser() -> argparse.ArgumentParser:
         default=None,
         help="start from this checkpoint's networks and normalizer (a run directory, its checkpoints/ or "
         "one checkpoints/<iteration>); required by --stage weakness and exo. Networks the run has and the "
-        "checkpoint lacks (the exo actor) are newly initialized",
+        "checkpoint lacks (the exo actor) are newly initialized. With --alphas/--seeds, {seed} and {alpha} "
+        "in PATH give each member its own source (e.g. runs/study/weakness_0.50_seed{seed})",
     )
     stage.add_argument(
         "--study",
@@ -362,9 +363,32 @@ def check_train_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             f"--stage {args.stage} needs --init-checkpoint PATH: it fine-tunes {source} (paper Method)"
         )
     if args.init_checkpoint is not None:
-        path = Path(args.init_checkpoint).expanduser().absolute()
-        if not path.exists():
-            parser.error(f"--init-checkpoint: checkpoint {str(path)!r} does not exist")
+        for path in member_init_paths(parser, args):
+            if not path.exists():
+                parser.error(f"--init-checkpoint: checkpoint {str(path)!r} does not exist")
+
+
+def member_init_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[Path]:
+    """The --init-checkpoint of every member (`batched.member_grid` order): a path with `{seed}` and/or
+    `{alpha}` (two decimals, as in run names: 0.50) gives each member of a batched run its own source."""
+    spec = args.init_checkpoint
+    if "{" not in spec:
+        return [Path(spec).expanduser().absolute()]
+    if args.alphas is None and args.seeds is None:
+        parser.error(f"--init-checkpoint {spec}: {{seed}} and {{alpha}} name each member's source in a "
+                     f"run with --alphas or --seeds")  # fmt: skip
+    default_alpha = 1.0 if args.stage == "baseline" else config.EXO_ALPHA
+    alphas = args.alphas or [default_alpha if args.alpha is None else args.alpha]
+    seeds = range(args.seed, args.seed + (args.seeds or 1))
+    try:
+        return [fill_init_path(spec, a, s) for a in alphas for s in seeds]
+    except (KeyError, IndexError, ValueError) as exc:
+        parser.error(f"--init-checkpoint {spec}: only {{seed}} and {{alpha}} may be filled in ({exc!r})")
+
+
+def fill_init_path(spec: str, alpha: float, seed: int) -> Path:
+    """`spec` with `{seed}` and `{alpha}` (two decimals) filled in, absolute."""
+    return Path(spec.format(seed=seed, alpha=f"{alpha:.2f}")).expanduser().absolute()
 
 
 def check_steady_state(parser: argparse.ArgumentParser, start: float, seconds: float) -> None:

@@ -86,7 +86,8 @@ def make_batched_ppo(
 
     `init_fn(keys [M, 2], params=None, normalizer=None) -> TrainState [M, ...]`: member m is
     `ppo.make_ppo(env at alphas[m], config)`'s `init_fn(keys[m], params, normalizer)`; the given
-    networks and normalizer (a transfer source, e.g. the baseline) start every member.
+    networks and normalizer (a transfer source, e.g. the baseline) start every member; with
+    `per_member=True` they are stacked `[M, ...]`, member m starting from entry m (`stack_members`).
     `update_fn(state [M, ...]) -> (state, metrics [M])`: one iteration of every member.
     Each member has `config.num_envs` envs, M * num_envs in all. `episode_length`: as `ppo.make_ppo`'s
     (for an env without a config that states it).
@@ -99,15 +100,19 @@ def make_batched_ppo(
         randomize = env.strength_randomization(jnp.full(config.num_envs, alpha))
         return ppo.make_ppo(member_env, config, randomization_fn=randomize, episode_length=episode_length)
 
-    def init_fn(keys: jax.Array, params: Mapping | None = None, normalizer=None) -> ppo.TrainState:
+    def init_fn(keys: jax.Array, params: Mapping | None = None, normalizer=None, per_member: bool = False):
         if keys.shape[0] != alphas.shape[0]:
             raise ValueError(f"keys for {keys.shape[0]} members, alphas for {alphas.shape[0]}")
+        if per_member:  # params and normalizer carry a leading member axis: one source per member
+            return jax.vmap(lambda a, k, p, n: member_fns(a)[0](k, params=p, normalizer=n))(
+                alphas, keys, params, normalizer
+            )
         return jax.vmap(lambda a, k: member_fns(a)[0](k, params=params, normalizer=normalizer))(alphas, keys)
 
     def update_fn(state: ppo.TrainState) -> tuple[ppo.TrainState, ppo.Metrics]:
         return jax.vmap(lambda a, s: member_fns(a)[1](s))(alphas, state)
 
-    return jax.jit(init_fn), jax.jit(update_fn)
+    return jax.jit(init_fn, static_argnames="per_member"), jax.jit(update_fn)
 
 
 def member(tree, m: int):

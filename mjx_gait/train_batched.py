@@ -35,12 +35,22 @@ def member_name(run: RunConfig) -> str:
 
 
 def member_configs(run: RunConfig, alphas: Sequence[float], seeds: Sequence[int]) -> list[RunConfig]:
-    """One config per member of `batched.member_grid(alphas, seeds)`: `run` at that alpha and seed."""
+    """One config per member of `batched.member_grid(alphas, seeds)`: `run` at that alpha and seed; an
+    `init_checkpoint` with `{seed}`/`{alpha}` is filled in (and pinned to its latest step) per member."""
     try:
         grid = batched.member_grid(alphas, seeds)
-        return [dataclasses.replace(run, env=dataclasses.replace(run.env, alpha=a), seed=s) for a, s in grid]
     except ValueError as exc:
         raise RunError(str(exc)) from exc
+    runs = []
+    for a, s in grid:
+        source = run.init_checkpoint
+        if source is not None and "{" in source:
+            # One source per member (e.g. weakness_0.50_seed{seed}), pinned to its latest step now.
+            directory, step = checkpoint.resolve_checkpoint(_cli.fill_init_path(source, a, s))
+            source = str(directory / str(step))
+        runs.append(dataclasses.replace(run, env=dataclasses.replace(run.env, alpha=a), seed=s,
+                                        init_checkpoint=source))  # fmt: skip
+    return runs
 
 
 def _common_step(dirs: Sequence[Path]) -> int | None:
@@ -112,10 +122,16 @@ def train_members(
     keys = batched.member_keys([(r.env.alpha_value, r.seed) for r in flat])
     if step is None:
         params = normalizer = None
-        if run.init_checkpoint is not None:
-            params, normalizer = train._transfer(run, env, log)
+        sources = [r.init_checkpoint for r in flat]
+        per_member = len(set(sources)) > 1
+        if per_member:
+            transfers = [train._transfer(r, env, log) for r in flat]
+            params = batched.stack_members([t[0] for t in transfers])
+            normalizer = batched.stack_members([t[1] for t in transfers])
+        elif run.init_checkpoint is not None:
+            params, normalizer = train._transfer(flat[0], env, log)
         try:
-            state = init_fn(keys, params=params, normalizer=normalizer)
+            state = init_fn(keys, params=params, normalizer=normalizer, per_member=per_member)
         except ValueError as exc:  # shapes: another observation or action size, or other hidden sizes
             raise RunError(f"--init-checkpoint {run.init_checkpoint}: {exc}") from exc
     for d, r in zip(dirs, flat, strict=True):
@@ -297,8 +313,9 @@ def run_from_args(args) -> list[StageResult]:
     run = train._make_run_config(
         args, train._ppo_config(args, steps), args.stage, alphas[0], exo, args.init_checkpoint
     )
-    if run.init_checkpoint is not None:
-        # Pin the step now: the source run may go on and write newer checkpoints.
+    if run.init_checkpoint is not None and "{" not in run.init_checkpoint:
+        # Pin the step now: the source run may go on and write newer checkpoints (a per-member
+        # `{seed}`/`{alpha}` source is pinned per member, `member_configs`).
         directory, step = checkpoint.resolve_checkpoint(run.init_checkpoint)
         run = dataclasses.replace(run, init_checkpoint=str(directory / str(step)))
     output_dir = Path(args.output_dir or "runs")

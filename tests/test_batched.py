@@ -97,6 +97,30 @@ def test_batched_run_matches_separate_runs(baseline, batched_dir, tmp_path):
         assert np.abs(kernels[a] - kernels[b]).max() > 1e-4
 
 
+def test_each_member_can_start_from_its_own_seeds_run(batched_dir, tmp_path):
+    # Stage 3's shape: seed k of the next stage from seed k of the last (`{seed}`, `{alpha}` in the path),
+    # one program; each member equals a single run from its own source.
+    spec = str(batched_dir / "weakness_{alpha}_seed{seed}")
+    argv = [*FAST, "--stage", "weakness", "--steps", "128"]
+    out = tmp_path / "batched"
+    assert train.main([*argv, "--alphas", "0.25", "--seeds", "2", "--init-checkpoint", spec,
+                       "--output-dir", str(out)]) == 0  # fmt: skip
+    kernels = []
+    for seed in SEEDS:
+        source = batched_dir / f"weakness_0.25_seed{seed}"
+        single = tmp_path / f"single{seed}"
+        assert train.main([*argv, "--alpha", "0.25", "--seed", str(seed), "--init-checkpoint", str(source),
+                           "--output-dir", str(single)]) == 0  # fmt: skip
+        member = out / f"weakness_0.25_seed{seed}"
+        assert checkpoint.read_run_config(member)["init_checkpoint"] == str(source / "checkpoints" / "3")
+        one, many = checkpoint.restore_networks(single), checkpoint.restore_networks(member)
+        theirs = _leaves(many.params)
+        for key, value in _leaves(one.params).items():
+            np.testing.assert_allclose(value, theirs[key], atol=1e-5, err_msg=key)
+        kernels.append(theirs["['human']['params']['mlp']['hidden_0']['kernel']"])
+    assert np.abs(kernels[0] - kernels[1]).max() > 1e-4  # two sources, two seeds: two members
+
+
 def test_members_are_ordinary_run_directories(batched_dir, tmp_path):
     names = sorted(p.name for p in batched_dir.iterdir())
     assert names == [f"weakness_{a:.2f}_seed{s}" for a in (0.25, 0.75) for s in SEEDS]
@@ -198,6 +222,19 @@ def _exit_code(argv, capsys) -> tuple[int, str]:
             "--alphas trains every member on one device; got --devices all",
         ),
         (["--seeds", "2", "--full-checkpoints", "--impl", "warp"], "--full-checkpoints with impl warp"),
+        (
+            ["--stage", "weakness", "--init-checkpoint", "runs/w_seed{seed}"],
+            "--init-checkpoint runs/w_seed{seed}: {seed} and {alpha} name each member's source in a run "
+            "with --alphas or --seeds",
+        ),
+        (
+            ["--stage", "weakness", "--seeds", "2", "--init-checkpoint", "runs/w_{run}"],
+            "--init-checkpoint runs/w_{run}: only {seed} and {alpha} may be filled in",
+        ),
+        (
+            ["--stage", "weakness", "--seeds", "2", "--init-checkpoint", "nowhere/w_{alpha}_seed{seed}"],
+            "nowhere/w_0.50_seed0' does not exist",
+        ),
     ],
 )
 def test_bad_input_exits_2_naming_the_value(argv, fragment, capsys, tmp_path):
