@@ -1,4 +1,4 @@
-"""Plot of a reference fitted to a recording (`reference.ReferenceFit`): strides, ensemble mean +- SD, fit.
+"""Plot of a reference fitted to a recording (`reference_import.ReferenceFit`): strides, mean +- SD, fit.
 
 Host code: matplotlib's object API on an Agg canvas (no pyplot state, works headless), as `figures.py`.
 """

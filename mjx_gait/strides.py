@@ -1,6 +1,6 @@
 """Strides in a walking recording: right heel strikes, whole strides, time-normalized ensemble mean and SD.
 
-Host code (numpy/scipy) used by `reference.fit_reference`. Heel strike follows Zeni et al. (2008)
+Host code (numpy/scipy) used by `reference_import.fit_reference`. Heel strike follows Zeni et al. (2008)
 Gait Posture 27:710: the foot's most anterior position relative to the pelvis. The foot here is the ankle of
 a two-segment sagittal leg driven by hip flexion and knee angle, so only joint angles are needed, and
 treadmill and overground recordings are treated alike. The pelvis tilt is left out (it moves 2-4 deg in a

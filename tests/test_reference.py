@@ -1,8 +1,12 @@
-"""Tests of mjx_gait.reference: built-in reference, retiming, file import/export, forward kinematics."""
+"""Tests of mjx_gait.reference (built-in reference, retiming, JSON, forward kinematics) and of
+mjx_gait.reference_import (file import/export, the CLI), whose names stay reachable from
+mjx_gait.reference."""
 
 import json
 import math
 import os
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -13,6 +17,7 @@ import numpy as np
 import pytest
 
 from mjx_gait import reference as R
+from mjx_gait import reference_import
 from mjx_gait._assets import asset_path
 
 SOURCE_CSV = Path(__file__).resolve().parents[2] / "shared/data/normative/myosuite_sample_gait_cycle.csv"
@@ -759,3 +764,33 @@ def test_outside_joint_ranges(model, ref):
     lo = deg(np.asarray(low.qpos(jnp.asarray(np.arange(200) / 200)))[:, i].min())
     (line,) = R.outside_joint_ranges(model, low)
     assert line.startswith(f"hip_flexion_r spans {lo:.1f} to") and "range -20.0 to 135.0 deg" in line
+
+
+def test_the_import_names_moved_to_reference_import_stay_importable_from_reference():
+    from mjx_gait.reference import ReferenceFit, fit_reference, main  # from-import goes through __getattr__
+
+    assert (ReferenceFit, fit_reference, main) == (
+        reference_import.ReferenceFit, reference_import.fit_reference, reference_import.main
+    )
+    for name in R._IMPORT_NAMES:
+        assert getattr(R, name) is getattr(reference_import, name), name
+        assert name in dir(R)
+        assert name not in vars(R), name  # one definition, in reference_import
+    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
+        R.not_a_name  # noqa: B018
+
+
+def test_reference_loads_without_reference_import_and_its_cli_keeps_its_command(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    script = "import sys, mjx_gait.reference; print('mjx_gait.reference_import' in sys.modules)"
+    lazy = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert lazy.returncode == 0 and lazy.stdout.split()[-1] == "False", lazy.stderr
+    cli = subprocess.run(
+        [sys.executable, "-m", "mjx_gait.reference", "--help"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert cli.returncode == 0, cli.stderr
+    assert cli.stdout.startswith("usage: python -m mjx_gait.reference [-h] --out OUT.json")
