@@ -356,21 +356,22 @@ def vmap_strengths(env: GaitEnv, fn: Callable[[jax.Array], Any], alphas: jax.Arr
 
     Every env gets its own copy of the strength fields, not one per strength: MJX-Warp flattens nested
     vmaps into one world axis and picks a batched model field by world index modulo its batch size, so a
-    model batched only over strengths gave env (m, b) the strength of world (m * B + b) mod M."""
-    n = keys.shape[0]
+    model batched only over strengths gave env (m, b) the strength of world (m * B + b) mod M. One vmap
+    over the M * B envs, not one over strengths of one over keys: the same computation (bit-identical
+    rollouts), traced in about 60% of the nested pair's time and compiled in about 85% (the gait env's
+    2 x 2-env rollout on a CPU: 16 s and 44 s against 26 s and 51 s)."""
+    m, n = alphas.shape[0], keys.shape[0]
+    strengths = jax.vmap(lambda a: {f: getattr(env.with_strength(a), f) for f in env.STRENGTH_FIELDS})(alphas)
+    # Env (i, b) at row i * B + b: strength i's fields repeated B times, the keys M times over.
+    fields = {f: jnp.repeat(x, n, axis=0) for f, x in strengths.items()}
+    flat_keys = jnp.concatenate([keys] * m)
 
-    def per_strength(alpha):
-        model = env.with_strength(alpha)
-        fields = {f: jnp.broadcast_to(getattr(model, f), (n,) + getattr(model, f).shape)
-                  for f in env.STRENGTH_FIELDS}
+    def per_env(key, fields):
+        with _using_model(env, env.sys.replace(**fields)):
+            return fn(key)
 
-        def per_env(key, fields):
-            with _using_model(env, model.replace(**fields)):
-                return fn(key)
-
-        return jax.vmap(per_env)(keys, fields)
-
-    return jax.vmap(per_strength)(alphas)
+    out = jax.vmap(per_env)(flat_keys, fields)
+    return jax.tree.map(lambda x: x.reshape((m, n) + x.shape[1:]), out)
 
 
 _COMPILED: dict[tuple, Any] = {}
