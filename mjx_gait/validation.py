@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import mujoco
 import numpy as np
 
@@ -49,7 +51,6 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
         ncon, njmax = per_env_capacity(m)
         dx = jax.vmap(lambda _: mjx.make_data(m, impl="warp", naconmax=ncon, njmax=njmax))(jnp.arange(1))
     else:
-        # forward() fixes the index dtypes of put_data's output to what step() returns (int64 under x64).
         dx = jax.tree.map(lambda x: x[None], mjx.put_data(m, d))
     dx = dx.replace(
         qpos=jnp.asarray(d.qpos[None], dx.qpos.dtype),
@@ -57,12 +58,18 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
         act=jnp.asarray(d.act[None], dx.act.dtype),
     )
     step = jax.vmap(mjx.step, in_axes=(None, 0))
-    dx = jax.jit(jax.vmap(mjx.forward, in_axes=(None, 0)))(mx, dx)
-
-    @jax.jit
-    def control_step(dx, ctrl):
-        dx = dx.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, n_substeps, lambda _, x: step(mx, x), dx)
+    if impl == "warp":
+        # make_data holds no kinematics of the start state yet.
+        dx = jax.jit(jax.vmap(mjx.forward, in_axes=(None, 0)))(mx, dx)
+    else:
+        # No compiled MJX forward (a compilation about as long as the step's): put_data holds native
+        # mj_forward's kinematics of the start state, and step() recomputes them from the state anyway.
+        # What the forward also did, done here: the index dtypes become step()'s (int64 under x64), and
+        # the arrays are copies on the device (put_data's may share the memory of `d`, which mj_step
+        # overwrites below).
+        like = jax.eval_shape(step, mx, dx)
+        dx = jax.device_put(jax.tree.map(lambda x, s: np.array(x, s.dtype), dx, like), jax.devices()[0])
+    control_step = _control_step(n_substeps)
 
     ctrls = random_controls(m, n_control, n_substeps, seed)
     qpos_err, qvel_err, finite = [], [], True
@@ -70,9 +77,26 @@ def compare_to_native(m: mujoco.MjModel, n_control: int = 3, n_substeps: int = 4
         d.ctrl[:] = c
         for _ in range(n_substeps):
             mujoco.mj_step(native, d)
-        dx = control_step(dx, jnp.asarray(c[None], dx.qpos.dtype))
+        dx = control_step(mx, dx, jnp.asarray(c[None], dx.qpos.dtype))
         q, v = np.asarray(dx.qpos[0]), np.asarray(dx.qvel[0])
         finite &= bool(np.isfinite(q).all() and np.isfinite(v).all())
         qpos_err.append(float(np.abs(q - d.qpos).max()))
         qvel_err.append(float(np.abs(v - d.qvel).max()))
     return {"qpos_err": qpos_err, "qvel_err": qvel_err, "finite": finite, "dtype": str(dx.qpos.dtype)}
+
+
+@functools.cache
+def _control_step(n_substeps: int):
+    """jit of: set ctrl, then n_substeps of vmap(mjx.step). The model is an argument, not a constant, so
+    models of one structure (e.g. other armatures) share one compilation in a process."""
+    import jax
+    from mujoco import mjx
+
+    step = jax.vmap(mjx.step, in_axes=(None, 0))
+
+    @jax.jit
+    def control_step(mx, dx, ctrl):
+        dx = dx.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, n_substeps, lambda _, x: step(mx, x), dx)
+
+    return control_step
