@@ -3,6 +3,10 @@
 The gait env's rollout compiles in one to several minutes on CPU, so one module-scoped evaluation (2 envs x
 2 strengths, 1 s, zero policy) serves every test; the other evaluations (another seed, the CLI smoke test)
 repeat exactly its shapes and settings, so they reuse its compiled rollout (`evaluate`'s in-process cache).
+The study evaluation of the committed baseline (`study.evaluate_study`, end of this file) repeats them too:
+its zero-policy conditions run the fixture's rollout, and its sweep the one that the layout test before it
+compiles for two checkpoint-like policies of the baseline's network layout. So the file compiles two
+rollouts of the gait env (minutes each on 2 CPU cores) for all its evaluations, when run in this order.
 The zero policy falls within a second, which exercises the fall bookkeeping; the valid-gait path of the
 reduction is checked on synthetic traces against `results.summarize_condition`.
 """
@@ -13,6 +17,7 @@ import functools
 import json
 import logging
 import types
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,11 +25,12 @@ import numpy as np
 import pytest
 from brax.training.acme import running_statistics
 
-from mjx_gait import checkpoint, metrics, ppo, render, results
+from mjx_gait import checkpoint, metrics, ppo, render, results, study
 from mjx_gait import evaluate as ev
 from mjx_gait.env import EnvConfig, GaitEnv, Trace
 from mjx_gait.paper import Condition
 
+RESULTS = Path(__file__).resolve().parents[1] / "results"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 N_ENVS, SECONDS, ALPHAS = 2, 1.0, (1.0, 0.5)
 FAST_METRICS = metrics.MetricsConfig(steady_state_start=0.0)
@@ -157,8 +163,13 @@ def test_reduce_traces_matches_summarize_condition_and_hand_values(synthetic):
 
     # Reference: per-env analysis on the host side of the pipeline, pooled by results.summarize_condition.
     gait = metrics.GaitTrace.create(trace.contact, trace.angles, jnp.full(3, dt), jnp.full(3, bw))
-    analysis = jax.vmap(lambda g: metrics.analyze_gait(g, cfg))(gait)
-    exo = jax.vmap(lambda g, s: metrics.cycle_average(g, s, cfg, leg=1))(gait, trace.exo_torque)
+    # Jitted (one compilation, seconds) rather than dispatched op by op (three times as long on a CPU).
+    analysis, exo = jax.jit(
+        lambda gait, torque: (
+            jax.vmap(lambda g: metrics.analyze_gait(g, cfg))(gait),
+            jax.vmap(lambda g, s: metrics.cycle_average(g, s, cfg, leg=1))(gait, torque),
+        )
+    )(gait, trace.exo_torque)
     fell = np.array([False, False, True])
     ref_metrics = analysis.metrics.replace(valid=np.asarray(analysis.metrics.valid) & ~fell)
     want = results.summarize_condition(
@@ -319,30 +330,6 @@ def test_cli_bad_input_exits_2(args, message, tmp_path, capsys):
     assert not any(tmp_path.iterdir())
 
 
-def _network_policy(env, seed, config):
-    """A checkpoint-like policy: fresh PPO networks (init seed) and a normalizer of unit statistics."""
-    nets = ppo.make_networks(env, config)
-    params = nets.init(jax.random.PRNGKey(seed))
-    obs_sizes = {k: v[0] for k, v in env.observation_size.items()}
-    normalizer = running_statistics.init_state({k: jnp.zeros((n,)) for k, n in obs_sizes.items()})
-    return checkpoint.LoadedPolicy(None, params, normalizer, env.config, config)
-
-
-def test_checkpoints_of_one_layout_share_one_compiled_rollout(env):
-    # Two "checkpoints" with other weights and other training settings: the second reuses the program.
-    first = _network_policy(env, 0, ppo.PPOConfig())
-    second = _network_policy(env, 1, ppo.PPOConfig(learning_rate=1e-3, num_envs=8))
-    kw = dict(alphas=[1.0], metrics_config=FAST_METRICS, record_frames=True)
-    a = ev.evaluate(first, env, N_ENVS, 0.2, **kw)
-    b = ev.evaluate(second, env, N_ENVS, 0.2, **kw)
-    assert not a.timing.compile_cached and b.timing.compile_cached and b.timing.compile_s == 0.0
-    # The weights are arguments, not constants: other weights give another motion.
-    assert np.abs(a.conditions[0].qpos - b.conditions[0].qpos).max() > 1e-4
-    # Same weights again: the same program gives the same motion.
-    again = ev.evaluate(first, env, N_ENVS, 0.2, **kw)
-    np.testing.assert_array_equal(again.conditions[0].qpos, a.conditions[0].qpos)
-
-
 def test_builtin_policies(env):
     obs = {"state": jnp.zeros(65)}
     np.testing.assert_array_equal(ev.zero_policy(env)(obs), np.zeros(26))
@@ -439,3 +426,57 @@ def test_every_env_of_a_batched_evaluation_runs_at_its_own_strength():
     expected = np.asarray(alphas)[:, None, None]
     np.testing.assert_allclose(force[:, :, :13], expected * force[:1, :, :13], rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(force[:, :, 13:], np.broadcast_to(force[:1, :, 13:], (3, 2, 13)), rtol=1e-6)
+
+
+def _network_policy(env, seed, config):
+    """A checkpoint-like policy: fresh PPO networks (init seed) and a normalizer of unit statistics, strongly
+    typed as a restored checkpoint is (so of a restored checkpoint's layout)."""
+    nets = ppo.make_networks(env, config)
+    params = nets.init(jax.random.PRNGKey(seed))
+    obs_sizes = {k: v[0] for k, v in env.observation_size.items()}
+    normalizer = running_statistics.init_state({k: jnp.zeros((n,)) for k, n in obs_sizes.items()})
+    return checkpoint.LoadedPolicy(None, params, checkpoint.strong_types(normalizer), env.config, config)
+
+
+def test_checkpoints_of_one_layout_share_one_compiled_rollout():
+    # Two "checkpoints" with other weights and other training settings: the second reuses the program.
+    # The committed baseline's layout and env, as `study.evaluate_study` builds it for its sweep (below).
+    run = checkpoint.restore_networks(RESULTS / "baseline").run_config
+    env = GaitEnv(dataclasses.replace(run.env, alpha=1.0, impl="jax"))
+    first = _network_policy(env, 0, run.ppo)
+    second = _network_policy(env, 1, dataclasses.replace(run.ppo.with_num_envs(8), learning_rate=1e-3))
+    kw = dict(alphas=ALPHAS, metrics_config=FAST_METRICS, record_frames=True)
+    a = ev.evaluate(first, env, N_ENVS, SECONDS, **kw)
+    b = ev.evaluate(second, env, N_ENVS, SECONDS, **kw)
+    assert not a.timing.compile_cached and b.timing.compile_cached and b.timing.compile_s == 0.0
+    # The weights are arguments, not constants: other weights give another motion.
+    assert np.abs(a.conditions[0].qpos - b.conditions[0].qpos).max() > 1e-4
+    # Same weights again: the same program gives the same motion.
+    again = ev.evaluate(first, env, N_ENVS, SECONDS, **kw)
+    np.testing.assert_array_equal(again.conditions[0].qpos, a.conditions[0].qpos)
+
+
+def test_evaluate_study_from_the_baseline(evaluation, tmp_path):
+    # results/baseline is a real run (alpha 1, no exo), trained on a GPU: its networks on the CPU for the
+    # alpha sweep (the params as arguments of the compiled rollout; the layout test's program), the zero
+    # policy for the two conditions without a run (the fixture's program: `evaluation` compiles it first),
+    # and the files written.
+    runs = {Condition(1.0): RESULTS / "baseline"}
+    conditions = [Condition(0.75), Condition(0.5)]
+    lines = []
+    evaluated = study.evaluate_study(
+        runs, conditions, list(ALPHAS), N_ENVS, SECONDS, metrics_config=FAST_METRICS, impl="jax",
+        log=lines.append,
+    )  # fmt: skip
+    assert [c.condition for c in evaluated.conditions] == conditions
+    assert evaluated.sources == {Condition(0.75): "policy=zero", Condition(0.5): "policy=zero"}
+    assert [c.condition for c in evaluated.sweep] == [Condition(1.0), Condition(0.5)]
+    assert all(np.isfinite(c.qpos).all() for c in evaluated.sweep)
+    # The trained policy and the zero policy at the same strength and reset keys move differently.
+    assert np.abs(evaluated.sweep[1].qpos - evaluated.get(Condition(0.5)).qpos).max() > 1e-3
+    assert any("evaluating" in line for line in lines) and any("compile" in line for line in lines)
+    written = study.write_study(evaluated, tmp_path)
+    assert (tmp_path / "table1.md").is_file() and (tmp_path / "sweep" / "alpha_sweep.png").is_file()
+    assert "sweep/table1.md" in written
+    table = study.sources_table(evaluated)
+    assert "policy=zero" in table

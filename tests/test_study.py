@@ -1,8 +1,7 @@
-"""Tests of mjx_gait.study: finding a study's runs, its note, and evaluating it from the committed baseline.
+"""Tests of mjx_gait.study: finding a study's runs and its note.
 
-results/baseline is a real run (alpha 1, no exo), trained on a GPU; the end-to-end test evaluates its
-networks on the CPU (the alpha sweep: the params as arguments of the compiled rollout), the zero policy
-for the missing condition, and the files written.
+Evaluating a study from the committed baseline (results/baseline) is tested in tests/test_evaluate.py,
+where it reuses that file's compiled rollouts.
 """
 
 import dataclasses
@@ -12,8 +11,8 @@ import numpy as np
 import pytest
 
 from mjx_gait import evaluate as ev
-from mjx_gait import metrics, study
 from mjx_gait import results as results_lib
+from mjx_gait import study
 from mjx_gait.paper import Condition
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -35,30 +34,6 @@ def test_study_note_names_the_missing_conditions():
     assert "alpha sweep runs the zero policy" not in note  # the alpha-1 run serves the sweep
     note = study.study_note(None, {}, [Condition(1.0)], [])
     assert "NOTE: no study checkpoint for alpha=1.00" in note and "sweep runs" not in note
-
-
-def test_evaluate_study_from_the_baseline(tmp_path):
-    # Two compiled rollouts (each minutes on 2 CPU cores): the baseline's at two strengths (the sweep)
-    # and the zero policy's for the condition without a run.
-    runs = {Condition(1.0): RESULTS / "baseline"}
-    conditions = [Condition(0.5)]
-    lines = []
-    evaluated = study.evaluate_study(
-        runs, conditions, [1.0, 0.5], 2, 0.5, metrics_config=metrics.MetricsConfig(steady_state_start=0.0),
-        impl="jax", log=lines.append,
-    )  # fmt: skip
-    assert [c.condition for c in evaluated.conditions] == conditions
-    assert evaluated.sources == {Condition(0.5): "policy=zero"}
-    assert [c.condition for c in evaluated.sweep] == [Condition(1.0), Condition(0.5)]
-    assert all(np.isfinite(c.qpos).all() for c in evaluated.sweep)
-    # The trained policy and the zero policy at the same strength and reset keys move differently.
-    assert np.abs(evaluated.sweep[1].qpos - evaluated.get(Condition(0.5)).qpos).max() > 1e-3
-    assert any("evaluating" in line for line in lines) and any("compile" in line for line in lines)
-    written = study.write_study(evaluated, tmp_path)
-    assert (tmp_path / "table1.md").is_file() and (tmp_path / "sweep" / "alpha_sweep.png").is_file()
-    assert "sweep/table1.md" in written
-    table = study.sources_table(evaluated)
-    assert "policy=zero" in table
 
 
 def test_cli_study_needs_a_folder(tmp_path, capsys):
