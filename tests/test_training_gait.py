@@ -51,6 +51,9 @@ WATCHDOG_S = 1800
 
 @pytest.fixture(scope="module")
 def gait_run(tmp_path_factory):
+    # Lowered from empty tracing caches, as in a fresh process: the resumed run below lowers to the same
+    # program and finds it in the persistent compilation cache (see `_as_in_a_fresh_process`).
+    _as_in_a_fresh_process()
     faulthandler.dump_traceback_later(WATCHDOG_S, exit=True)
     try:
         result = train.train_stage(RUN, tmp_path_factory.mktemp("gait") / "exo", progress=False)
@@ -61,6 +64,14 @@ def gait_run(tmp_path_factory):
         f"{result.env_steps_per_s:.1f} env steps/s over {result.iterations_run} iterations"
     )
     return result
+
+
+def _as_in_a_fresh_process() -> None:
+    """Empty JAX's tracing caches. A program traced after others in one process can lower to other text
+    (jax reuses the jaxprs of small jitted helpers it traced before, which changes how many functions the
+    module holds and so their numbering), hence another persistent-cache key; a resume after a kill is a
+    fresh process, whose key is the original run's."""
+    jax.clear_caches()
 
 
 def _mean(rows, key, window: slice) -> float:
@@ -99,6 +110,7 @@ def test_resume_on_the_gait_env_is_exact(gait_run, tmp_path):
     copy = tmp_path / "resumed"
     shutil.copytree(gait_run.run_dir, copy)
     shutil.rmtree(copy / checkpoint.CHECKPOINTS / str(ITERATIONS))
+    _as_in_a_fresh_process()  # the training iteration comes from the compilation cache, as after a kill
     faulthandler.dump_traceback_later(WATCHDOG_S, exit=True)
     try:
         resumed = train.train_stage(RUN, copy, resume=True, progress=False)
