@@ -1,4 +1,7 @@
-"""Shared, compiled-once fixtures: the env and its jitted reset/step are the expensive parts of the suite."""
+"""Shared, compiled-once fixtures: the env and its jitted reset/step are the expensive parts of the suite.
+
+Also the order in which `pytest -n auto --dist loadfile` hands the test files to its workers (`FILE_ORDER`).
+"""
 
 import os
 
@@ -10,6 +13,45 @@ import mjx_gait  # noqa: F401  (before any computation: sizes XLA:CPU's thread p
 # Reuse XLA executables across test files, notebooks and CI runs (mjx.step compiles in ~30 s on CPU).
 jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+# The files that compile MJX programs, longest first (each about 0.5-3.5 minutes on 2 CPU cores with a
+# cold compilation cache, measured 2026-12-16), so that the files of seconds fill the end; files not named
+# follow in their usual (alphabetical) order. xdist's loadfile scheduling hands a worker the next file of
+# this order whenever it has two tests or fewer left; by default it first sorts the files by test count,
+# which leaves these one- and two-test files for the end, where one worker may still run several of them
+# while the other idles. tests/test_evaluate.py comes first, so that its worker traces the zero-policy
+# rollout as a fresh process does (the same program text, so the same persistent-cache key): that is
+# notebooks/03_study's unassisted evaluation, which then finds it compiled.
+FILE_ORDER = (
+    "test_evaluate.py",
+    "test_training_gait.py",
+    "test_env.py",
+    "test_brax_ppo.py",
+    "test_batched.py",
+    "test_notebook_03_study.py",
+    "test_physics.py",
+    "test_notebook_02_train.py",
+    "test_cpu_batch.py",
+    "test_notebook_01_model_and_env.py",
+    "test_ppo.py",
+    "test_train_cli.py",
+    "test_distributed.py",
+    "test_checkpoint.py",
+    "test_train_devices.py",
+    "test_warp.py",
+    "test_cli_light.py",
+)
+
+
+def pytest_configure(config):
+    # As `--no-loadscope-reorder`: xdist's loadfile keeps the collection order below (no-op without xdist).
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(FILE_ORDER)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its order
 
 
 @pytest.fixture(scope="session")
