@@ -332,3 +332,19 @@ def test_resume_into_an_empty_folder_says_it_starts_a_new_run(tmp_path, capsys, 
     (held / "run_config.json").write_text(json.dumps({}))
     assert train.main(["--resume", "--no-progress", "--output-dir", str(held)]) == 0
     assert "starting a new run" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.json")), ids=lambda p: p.name)
+def test_committed_sweep_variants_build_their_configs(path):
+    """Every variant of a committed sweep is a valid train command line: its --env/--ppo fields exist and
+    take their values (a typo would otherwise surface only on the GPU machine, after the install)."""
+    variants = json.loads(path.read_text())
+    assert variants and all(isinstance(v, list) for v in variants.values())
+    for name, argv in variants.items():
+        args = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
+        ppo_config = train._ppo_config(args, steps=None)
+        run = train._make_run_config(args, ppo_config, "baseline", 1.0, False, args.init_checkpoint)
+        for field, value in args.env:
+            assert getattr(run.env, field) == value, (path.name, name, field)
+        for field, value in args.ppo:
+            assert getattr(run.ppo, field) == value, (path.name, name, field)
