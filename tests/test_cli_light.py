@@ -334,7 +334,10 @@ def test_resume_into_an_empty_folder_says_it_starts_a_new_run(tmp_path, capsys, 
     assert "starting a new run" not in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.json")), ids=lambda p: p.name)
+SWEEP_FILES = sorted((ROOT / "benchmarks" / "sweeps").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", SWEEP_FILES, ids=lambda p: p.name)
 def test_committed_sweep_variants_build_their_configs(path):
     """Every variant of a committed sweep is a valid train command line: its --env/--ppo fields exist and
     take their values (a typo would otherwise surface only on the GPU machine, after the install)."""
