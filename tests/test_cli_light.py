@@ -6,6 +6,7 @@ Subprocesses run with this checkout first on PYTHONPATH and a temporary folder a
 and leave behind is what a user would see.
 """
 
+import functools
 import json
 import os
 import subprocess
@@ -347,7 +348,6 @@ def test_committed_sweep_variants_build_their_configs(path):
         args = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
         ppo_config = train._ppo_config(args, steps=None)
         run = train._make_run_config(args, ppo_config, "baseline", 1.0, False, args.init_checkpoint)
-        for field, value in args.env:
-            assert getattr(run.env, field) == value, (path.name, name, field)
-        for field, value in args.ppo:
-            assert getattr(run.ppo, field) == value, (path.name, name, field)
+        for section, overrides in ((run.env, args.env), (run.ppo, args.ppo)):
+            for field, value in overrides:  # dotted names (reward.qpos) reach nested configs
+                assert functools.reduce(getattr, field.split("."), section) == value, (path.name, name, field)
