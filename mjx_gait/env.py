@@ -78,6 +78,12 @@ class EnvConfig:
     max_joint_error: float = 0.7
     """Termination when the error of the tracked leg joint angles exceeds this (rad): their RMS, or
     with `termination="any"` any one of them."""
+    max_joint_error_start: float | None = None
+    """A curriculum on `max_joint_error`: in training the tolerance starts here and moves linearly to
+    `max_joint_error` over the first `curriculum_steps` env steps of the run (PPO sets it from its
+    env-step counter before each rollout). None: constant. Evaluation uses `max_joint_error`."""
+    curriculum_steps: int = 0
+    """Env steps over which `max_joint_error_start` moves to `max_joint_error` (needs a start)."""
     max_pelvis_lag: float | None = None
     """Termination when the pelvis is more than this (m) behind or ahead of a point that leaves the
     episode's start at `target_speed` along x. None (the paper's rules) lets a policy stand still or
@@ -129,6 +135,24 @@ class EnvConfig:
             raise ValueError(f"warp_max_envs must be an integer >= 1, got {self.warp_max_envs!r}")
         if not (isinstance(self.record_every, int) and self.record_every >= 1):
             raise ValueError(f"record_every must be an integer >= 1, got {self.record_every!r}")
+        if self.max_joint_error_start is not None:
+            if isinstance(self.max_joint_error_start, bool) or not self.max_joint_error_start > 0:
+                raise ValueError(
+                    f"max_joint_error_start must be > 0 rad or null (no curriculum), got "
+                    f"{self.max_joint_error_start!r}"
+                )
+            if isinstance(self.curriculum_steps, bool) or not (
+                isinstance(self.curriculum_steps, int) and self.curriculum_steps >= 1
+            ):
+                raise ValueError(
+                    f"curriculum_steps must be an integer >= 1 env steps with max_joint_error_start, got "
+                    f"{self.curriculum_steps!r}"
+                )
+        elif self.curriculum_steps != 0:
+            raise ValueError(
+                f"curriculum_steps={self.curriculum_steps!r} needs max_joint_error_start (the tolerance "
+                f"the curriculum starts from); without one it must be 0"
+            )
         if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
             raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")
         if self.min_pelvis_height < 0 or self.max_joint_error <= 0:
@@ -302,7 +326,21 @@ class GaitEnv(Env):
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
         metrics.update({"joint_error": zero, "pelvis_lag": zero, "exo_torque": zero, "reward": zero})
         # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
-        return State(data, obs, zero, zero, metrics, {"start_time": data.time})
+        info = {"start_time": data.time}
+        if self.config.max_joint_error_start is not None:
+            # Kept through auto-reset like start_time; PPO overwrites it from `training_schedule`.
+            info["max_joint_error"] = jnp.asarray(self.config.max_joint_error, jnp.float32)
+        return State(data, obs, zero, zero, metrics, info)
+
+    def training_schedule(self, env_steps: jax.Array) -> dict[str, jax.Array]:
+        """Info entries that training sets before each rollout, after `env_steps` env steps of the run
+        (`ppo.make_ppo`): the curriculum's joint-error tolerance, or nothing without one."""
+        cfg = self.config
+        if cfg.max_joint_error_start is None:
+            return {}
+        done = jnp.clip(jnp.asarray(env_steps, jnp.float32) / cfg.curriculum_steps, 0.0, 1.0)
+        limit = cfg.max_joint_error_start + (cfg.max_joint_error - cfg.max_joint_error_start) * done
+        return {"max_joint_error": limit.astype(jnp.float32)}
 
     def step(self, state: State, action: jax.Array) -> State:
         data, nan, _ = self._advance(state.pipeline_state, action, record=False)
@@ -455,7 +493,7 @@ class GaitEnv(Env):
         terms, joint_err = self.reward_terms(data, state.pipeline_state.act)
         reward = reward_lib.combine(cfg.reward, terms)
         fell = data.qpos[2] < cfg.min_pelvis_height
-        off = joint_err > cfg.max_joint_error
+        off = joint_err > state.info.get("max_joint_error", cfg.max_joint_error)
         lag = cfg.target_speed * (data.time - state.info["start_time"]) - data.qpos[0]
         if cfg.max_pelvis_lag is not None:
             off = off | (jnp.abs(lag) > cfg.max_pelvis_lag)

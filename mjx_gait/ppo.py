@@ -529,6 +529,17 @@ def make_ppo(
     loss_fn = make_loss_fn(ppo_networks, config)
     normalize = _make_normalize(config)
     policy_key, value_key = config.policy_obs_key, config.value_obs_key
+    schedule = getattr(env, "training_schedule", None)
+
+    def apply_schedule(env_state: State, env_steps: UInt64) -> tuple[State, Metrics]:
+        # A curriculum (`GaitEnv.training_schedule`): info entries set from the run's env-step count.
+        if schedule is None:
+            return env_state, {}
+        values = schedule(env_steps.hi.astype(jnp.float32) * 2.0**32 + env_steps.lo.astype(jnp.float32))
+        info = dict(env_state.info)
+        for name, value in values.items():
+            info[name] = jnp.broadcast_to(value, info[name].shape).astype(info[name].dtype)
+        return env_state.replace(info=info), {f"schedule/{name}": v for name, v in values.items()}
 
     def init_fn(rng: jax.Array, params: Mapping | None = None, normalizer=None) -> TrainState:
         key_params, key_env, key_state = jax.random.split(_as_raw_key(rng), 3)
@@ -623,7 +634,8 @@ def make_ppo(
         num_local_envs = state.env_state.done.shape[0]
         offset = 0 if axis_name is None else jax.lax.axis_index(axis_name) * num_local_envs
         env_ids = offset + jnp.arange(num_local_envs)
-        env_state, data = rollout(state.params, state.normalizer, state.env_state, key_rollout, env_ids)
+        env_state, schedule_metrics = apply_schedule(state.env_state, state.env_steps)
+        env_state, data = rollout(state.params, state.normalizer, env_state, key_rollout, env_ids)
 
         last_obs = normalize(state.normalizer, env_state.obs)
         bootstrap_value = ppo_networks.critic.apply(state.params[networks.CRITIC], last_obs[value_key])
@@ -672,7 +684,7 @@ def make_ppo(
             iteration=state.iteration + 1,
             env_steps=state.env_steps + steps,
         )
-        metrics = {**_rollout_metrics(data, value_targets, axis_name), **sgd_metrics}
+        metrics = {**_rollout_metrics(data, value_targets, axis_name), **sgd_metrics, **schedule_metrics}
         metrics["learning_rate"] = learning_rate
         return new_state, metrics
 

@@ -82,6 +82,30 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
 
 
+def test_joint_error_curriculum_moves_the_tolerance_that_ends_an_episode(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    assert "max_joint_error" not in reset(jax.random.PRNGKey(4)).info  # no curriculum: state unchanged
+    cur = copy.copy(exo_env)
+    cur.config = dataclasses.replace(
+        exo_env.config, max_joint_error=0.5, max_joint_error_start=1.0, curriculum_steps=1000
+    )
+    # Linear from 1.0 to 0.5 over 1000 env steps, then held.
+    for steps, limit in ((0, 1.0), (400, 0.8), (1000, 0.5), (5000, 0.5)):
+        assert float(cur.training_schedule(jnp.asarray(steps))["max_joint_error"]) == pytest.approx(limit)
+    s0 = reset(jax.random.PRNGKey(4))
+    a = jnp.zeros(27).at[26].set(1.0)
+    s1 = step(step(s0, a), a)
+    err = float(s1.metrics["joint_error"])
+    assert err > 1e-4 and float(s1.done) == 0.0
+    # The same transition ends the episode under a tolerance in info just below the error, not above it.
+    for tolerance, ended in ((err * 0.9, 1.0), (err * 1.1, 0.0)):
+        info = {**s1.info, "max_joint_error": jnp.asarray(tolerance, jnp.float32)}
+        out = cur._finish(s1.replace(info=info), s1.pipeline_state, a, jnp.array(False))
+        assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
+    # A curriculum env's reset carries the final tolerance (what evaluation applies).
+    assert float(jax.jit(cur.reset)(jax.random.PRNGKey(4)).info["max_joint_error"]) == pytest.approx(0.5)
+
+
 def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch):
     """A fault planted inside env 0's control step (substep 11 of 40 returns NaN velocities): no substep
     of either env is handed a non-finite carried state, env 0 ends its episode back where its control
@@ -208,6 +232,12 @@ def test_config_validation():
         env_lib.EnvConfig(alpha=1.2)
     with pytest.raises(ValueError, match=r"max_pelvis_lag must be > 0 m or null \(off\), got 0.0"):
         env_lib.EnvConfig(max_pelvis_lag=0.0)
+    with pytest.raises(ValueError, match=r"max_joint_error_start must be > 0 rad or null .*got -0.1"):
+        env_lib.EnvConfig(max_joint_error_start=-0.1, curriculum_steps=10)
+    with pytest.raises(ValueError, match=r"curriculum_steps must be an integer >= 1 .*got 0"):
+        env_lib.EnvConfig(max_joint_error_start=1.0)
+    with pytest.raises(ValueError, match=r"curriculum_steps=5 needs max_joint_error_start"):
+        env_lib.EnvConfig(curriculum_steps=5)
     with pytest.raises(ValueError, match="unknown env option"):
         env_lib.make_env(speed=1.0)
     with pytest.raises(ValueError, match=r"\(0, 1\]"):

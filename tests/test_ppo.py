@@ -576,3 +576,36 @@ def test_initial_means_and_log_stds_are_checked():
         networks.NetworkConfig(initial_mean=0.5)
     with pytest.raises(ValueError, match=r"agent\(s\) \['exoo'\], not among \['human'\]"):
         networks.make_ppo_networks(4, 4, {"human": 2}, {"human": (8,)}, (8,), initial_mean={"exoo": 0.5})
+
+
+class _ScheduledToyEnv(ToyReachEnv):
+    """ToyReachEnv whose info carries a value set by training (`training_schedule`), copied into the
+    step metrics so that the rollout shows what the env saw."""
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        return state.replace(info={**state.info, "seen": jnp.zeros(())},
+                             metrics={**state.metrics, "seen": jnp.zeros(())})
+
+    def step(self, state, action):
+        out = super().step(state, action)
+        return out.replace(metrics={**out.metrics, "seen": state.info["seen"]})
+
+    def training_schedule(self, env_steps):
+        return {"seen": env_steps / 1000.0}
+
+
+def test_training_schedule_reaches_every_env_step_of_the_rollout():
+    init_fn, update_fn = ppo.make_ppo(_ScheduledToyEnv(exo=True), TINY, episode_length=TOY_EPISODE)
+    state = init_fn(jax.random.PRNGKey(0))
+    per_iteration = TINY.env_steps_per_iteration
+    for k in range(3):
+        state, metrics = update_fn(state)
+        # Set before the rollout, from the env steps taken before it: every step of rollout k saw it.
+        expected = k * per_iteration / 1000.0
+        assert float(metrics["env/seen"]) == pytest.approx(expected, rel=1e-6)
+        assert float(metrics["schedule/seen"]) == pytest.approx(expected, rel=1e-6)
+        np.testing.assert_allclose(np.asarray(state.env_state.info["seen"]), expected, rtol=1e-6)
+    # An env without a schedule logs none.
+    plain_init, plain_update = ppo.make_ppo(ToyReachEnv(exo=True), TINY, episode_length=TOY_EPISODE)
+    assert not any(k.startswith("schedule/") for k in plain_update(plain_init(jax.random.PRNGKey(0)))[1])
