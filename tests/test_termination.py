@@ -1,0 +1,50 @@
+"""benchmarks.termination: where a checkpoint's gait would end under tighter rules."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import termination
+
+BASELINE = Path(__file__).resolve().parents[1] / "results" / "baseline"
+
+
+def test_first_exceedance_by_hand():
+    # 4 steps, 3 envs, 2 joints. Env 0 exceeds 0.5 on its joint 1 at step 2; env 1's own episode ended
+    # after step 1 (alive only at 0, 1), so its later excess does not count; env 2 never exceeds.
+    errors = np.zeros((4, 3, 2))
+    errors[2, 0, 1] = 0.6
+    errors[3, 1, :] = 0.9
+    errors[:, 2, :] = 0.3
+    alive = np.array([[1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 0, 1]], bool)
+    np.testing.assert_array_equal(termination.first_exceedance(errors, alive, 0.5, "any"), [3, 2, 4])
+    # RMS of (0, 0.6) is 0.424: ends env 0 at 0.4, not at 0.5; env 2's RMS is 0.3.
+    np.testing.assert_array_equal(termination.first_exceedance(errors, alive, 0.5, "rms"), [4, 2, 4])
+    np.testing.assert_array_equal(termination.first_exceedance(errors, alive, 0.4, "rms"), [3, 2, 4])
+    np.testing.assert_array_equal(termination.first_exceedance(errors, alive, 0.25, "rms"), [3, 2, 1])
+    assert termination.culprits(errors, alive, 0.5, ("hip", "knee")) == ["knee", None, None]
+    with pytest.raises(ValueError, match="rule must be one of .*got 'max'"):
+        termination.first_exceedance(errors, alive, 0.5, "max")
+    with pytest.raises(ValueError, match=r"tolerance must be > 0 rad, got -1"):
+        termination.first_exceedance(errors, alive, -1, "any")
+
+
+def test_bad_tolerances_are_named():
+    with pytest.raises(SystemExit, match=r"--any '1.0,x'.*comma-separated"):
+        termination.main(["--checkpoint", str(BASELINE), "--any", "1.0,x"])
+    with pytest.raises(SystemExit, match=r"--rms '0.5,0'.*must be > 0 rad, got \[0.0\]"):
+        termination.main(["--checkpoint", str(BASELINE), "--rms", "0.5,0"])
+
+
+@pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
+def test_rollout_errors_are_the_envs_own_measure(tmp_path):
+    out = termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1)
+    errors, alive = out["errors"], out["alive"]
+    assert errors.shape == (3, 2, 10) and alive[0].all()
+    assert out["config"].termination == "rms"  # the baseline's own rule: its metric is their RMS
+    rms = np.sqrt(np.mean(errors**2, -1))
+    np.testing.assert_allclose(rms[alive], out["joint_error"][alive], rtol=1e-5, atol=1e-6)
+    summary = termination.summarize(out, [1.0], [0.4])
+    assert [r["rule"] for r in summary["rules"]] == ["any", "rms"]
+    assert "| any | 1.00 |" in termination.markdown(summary, "results/baseline")
