@@ -175,3 +175,44 @@ def test_contacts_are_fitted_spheres(plain):
 def test_leg_collisions_option():
     m = build_model(leg_collisions=True)
     assert m.geom("shank_capsule_r").contype == 2 and m.geom("shank_capsule_l").conaffinity == 2
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.25])
+def test_the_right_knee_can_flex_as_far_and_as_fast_as_the_reference_swing(alpha):
+    """The baseline policy walks with straight knees (results/NOTES.md): this shows that it is a learned
+    choice, not a limit of the muscles. From the reference pose where the right knee passes -0.3 rad into
+    swing (phase ~0.57), pelvis held, full activation of the right knee flexors (hamstrings, bifemsh,
+    gastroc) bends the knee past the reference's peak swing flexion (-1.06 rad) within the time the
+    reference takes to get there (0.22 s at 1.25 m/s), also at a quarter strength; without activation
+    the leg swings only part of the way."""
+    from mjx_gait import reference as reference_lib
+
+    ref = reference_lib.load_reference()
+    m = model_lib.build_model(alpha=alpha)
+    table = reference_lib.make_reference_table(m, ref, num_phases=200)
+    phases = np.linspace(0.0, 1.0, 201)[:-1]
+    knee = np.array([float(ref.qpos(p)[ref.joint_names.index("knee_angle_r")]) for p in phases])
+    peak = int(np.argmin(knee))
+    start = max(i for i in range(1, peak) if knee[i] < -0.3 <= knee[i - 1])
+    rho = float(ref.speed_scale(1.25))
+    t_peak = (phases[peak] - phases[start]) * ref.period / rho
+    assert knee[peak] < -1.0 and 0.1 < t_peak < 0.4
+    adr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "knee_angle_r")]
+
+    def deepest_flexion(muscles) -> float:
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(table.qpos_at(phases[start]))
+        d.qvel[:] = np.asarray(table.qvel_at(phases[start])) * rho
+        mujoco.mj_forward(m, d)
+        root = d.qpos[:7].copy()
+        for name in muscles:
+            d.ctrl[model_lib.MUSCLES.index(name)] = 1.0
+        deepest = 0.0
+        for _ in range(int(round(t_peak / m.opt.timestep))):
+            mujoco.mj_step(m, d)
+            d.qpos[:7], d.qvel[:6] = root, 0.0
+            deepest = min(deepest, float(d.qpos[adr]))
+        return deepest
+
+    assert deepest_flexion(["hamstrings_r", "bifemsh_r", "gastroc_r"]) < knee[peak] - 0.2
+    assert deepest_flexion([]) > knee[peak] + 0.1
