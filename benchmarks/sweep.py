@@ -14,8 +14,8 @@ and compile in parallel on the host's cores); otherwise one after another.
 `collect` copies each variant's `progress.csv` and run config into
 `benchmarks/results/sweeps/<date>_<device>_<name>/` with `sweep.json` (device, variants, arguments) and
 `overlay.png`: episode length, reward per step, each reward term, explained variance, approx-KL, clip
-fraction, action std, fall and off-reference rates and env steps/s against env steps, one line per
-variant.
+fraction, action std, fall and off-reference rates, a curriculum's tolerance and env steps/s against env
+steps, one line per variant.
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ PANELS = (
     ("env/forward_speed", "pelvis forward speed (m/s; target 1.25)"),
     ("env/joint_error", "leg-joint error (rad)"),
     ("env/pelvis_lag", "pelvis lag behind 1.25 m/s (m)"),
+    ("schedule/max_joint_error", "termination tolerance (rad; curricula only)"),
     ("steps_per_s", "env steps/s"),
 )
 
