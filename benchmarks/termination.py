@@ -1,15 +1,16 @@
 """Where a checkpoint's gait would end under tighter termination rules: the start of a curriculum.
 
     python -m benchmarks.termination --checkpoint results/baseline [--n-envs 8] [--seconds 10]
-        [--any 1.2,1.0,0.85,0.7] [--rms 0.6,0.5,0.45,0.4] [--impl jax] [--out DIR]
+        [--any 1.2,1.0,0.85,0.7] [--rms 0.6,0.5,0.45,0.4] [--impl jax] [--stochastic] [--out DIR]
 
-The checkpoint's deterministic policy is rolled out from fresh resets under its own env rules (an env
-stops counting where its own episode ends). At every control step it records the absolute error of the
-10 tracked leg joints against the reference. For each tolerance of the per-joint rule (`termination=any`)
-and of the RMS rule it then gives the control step at which each env would have ended, and the joint
-that ended it. A tolerance under which almost every episode still ends late is a safe start for
-`--env max_joint_error_start`; one that ends them all within a second would undo the balance a
-policy has learned. `--out DIR` writes termination.json and termination.md there.
+The checkpoint's deterministic policy (or, `--stochastic`, its actions sampled as in training) is rolled
+out from fresh resets under its own env rules (an env stops counting where its own episode ends). At
+every control step it records the absolute error of the 10 tracked leg joints against the reference. For
+each tolerance of the per-joint rule (`termination=any`) and of the RMS rule it then gives the control
+step at which each env would have ended, and the joint that ended it. A tolerance under which almost
+every episode still ends late is a safe start for `--env max_joint_error_start`; one that ends them all
+within a second would undo the balance a policy has learned. `--out DIR` writes termination.json and
+termination.md there (termination_stochastic.* with `--stochastic`).
 """
 
 from __future__ import annotations
@@ -54,39 +55,42 @@ def culprits(errors: np.ndarray, alive: np.ndarray, tolerance: float, names) -> 
 
 
 def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed: int = 0,
-                   impl: str = "jax") -> dict:
-    """The checkpoint's deterministic rollout: absolute joint errors [T, B, J], `alive` [T, B], the
-    env's own `joint_error` metric [T, B] (its rule's measure), joint names and the env config."""
+                   impl: str = "jax", stochastic: bool = False) -> dict:
+    """The checkpoint's rollout, deterministic or (`stochastic`) with the actors' own action noise, as in
+    training: absolute joint errors [T, B, J], `alive` [T, B], the env's own `joint_error` metric
+    [T, B] (its rule's measure), joint names and the env config."""
     import jax
     import jax.numpy as jnp
 
-    from mjx_gait import checkpoint
+    from mjx_gait import checkpoint, ppo
     from mjx_gait import env as env_lib
 
     net = checkpoint.restore_networks(checkpoint_path)
     config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
     env = env_lib.GaitEnv(config)
-    policy = checkpoint.policy_from_networks(net, env).policy_fn
+    policy = ppo.make_policy(env, net.run_config.ppo)
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
     def joint_errors(state):
         data = state.pipeline_state
         return jnp.abs(data.qpos[env._ref_qadr] - env.reference.qpos(env.phase(data)))
 
-    def step(carry, _):
+    def step(carry, key):
         state, alive = carry
-        state = jax.vmap(env.step)(state, policy(state.obs))
+        action = policy(net.params, net.normalizer, state.obs, key, deterministic=not stochastic)
+        state = jax.vmap(env.step)(state, action)
         errors = jax.vmap(joint_errors)(state)
         return (state, alive * (1.0 - state.done)), (errors, alive, state.metrics["joint_error"])
 
     @jax.jit
-    def run(keys):
+    def run(key):
+        key_reset, key_noise = jax.random.split(key)
         with env.sized_for(n_envs):
-            state = jax.vmap(env.reset)(keys)
-        _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), None, length=n_steps)
+            state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
+        _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), jax.random.split(key_noise, n_steps))
         return out
 
-    errors, alive, own = jax.device_get(run(jax.random.split(jax.random.PRNGKey(seed), n_envs)))
+    errors, alive, own = jax.device_get(run(jax.random.PRNGKey(seed)))
     return {"errors": np.asarray(errors), "alive": np.asarray(alive) > 0.5, "joint_error": np.asarray(own),
             "names": tuple(env.reference.joint_names), "config": config}
 
@@ -155,6 +159,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--impl", default="jax", choices=("jax", "warp", "auto"))
+    parser.add_argument("--stochastic", action="store_true",
+                        help="sample the actions with the actors' own noise, as training does")
     parser.add_argument("--any", default="1.2,1.0,0.85,0.7,0.6", help="per-joint tolerances (rad)")
     parser.add_argument("--rms", default="0.6,0.55,0.5,0.45,0.4", help="RMS tolerances (rad)")
     parser.add_argument("--out", help="write termination.json and termination.md into this folder")
@@ -165,17 +171,20 @@ def main(argv=None) -> int:
     if not Path(args.checkpoint).exists():
         parser.error(f"--checkpoint {args.checkpoint}: no such file or folder")
     started = time.perf_counter()
-    rollout = rollout_errors(args.checkpoint, args.n_envs, args.seconds, args.seed, args.impl)
+    rollout = rollout_errors(args.checkpoint, args.n_envs, args.seconds, args.seed, args.impl,
+                             args.stochastic)
     summary = summarize(rollout, any_tol, rms_tol)
     summary.update(checkpoint=str(args.checkpoint), n_envs=args.n_envs, seconds=args.seconds, seed=args.seed,
-                   impl=rollout["config"].impl, wall_s=time.perf_counter() - started)
-    text = markdown(summary, args.checkpoint)
+                   impl=rollout["config"].impl, stochastic=args.stochastic,
+                   wall_s=time.perf_counter() - started)
+    text = markdown(summary, args.checkpoint + (" (stochastic actions)" if args.stochastic else ""))
     print(text)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "termination.json").write_text(json.dumps(summary, indent=1) + "\n")
-        (out / "termination.md").write_text(text)
+        stem = "termination_stochastic" if args.stochastic else "termination"
+        (out / f"{stem}.json").write_text(json.dumps(summary, indent=1) + "\n")
+        (out / f"{stem}.md").write_text(text)
     return 0
 
 

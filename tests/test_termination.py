@@ -37,9 +37,16 @@ def test_bad_tolerances_are_named():
         termination.main(["--checkpoint", str(BASELINE), "--rms", "0.5,0"])
 
 
+@pytest.fixture(scope="module")
+def deterministic():
+    return termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1)
+
+
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
-def test_rollout_errors_are_the_envs_own_measure(tmp_path):
-    out = termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1)
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
+    out = termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1, stochastic=True) if stochastic \
+        else deterministic
     errors, alive = out["errors"], out["alive"]
     assert errors.shape == (3, 2, 10) and alive[0].all()
     assert out["config"].termination == "rms"  # the baseline's own rule: its metric is their RMS
@@ -48,3 +55,5 @@ def test_rollout_errors_are_the_envs_own_measure(tmp_path):
     summary = termination.summarize(out, [1.0], [0.4])
     assert [r["rule"] for r in summary["rules"]] == ["any", "rms"]
     assert "| any | 1.00 |" in termination.markdown(summary, "results/baseline")
+    if stochastic:  # the same resets (same seed), sampled actions: other errors
+        assert np.abs(deterministic["errors"] - errors).max() > 1e-3
