@@ -37,6 +37,7 @@ FILE_ORDER = (
     "test_train_cli.py",
     "test_distributed.py",
     "test_checkpoint.py",
+    "test_termination.py",
     "test_train_devices.py",
     "test_warp.py",
     "test_cli_light.py",
