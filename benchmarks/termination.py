@@ -71,15 +71,11 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
     policy = ppo.make_policy(env, net.run_config.ppo)
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
-    def joint_errors(state):
-        data = state.pipeline_state
-        return jnp.abs(data.qpos[env._ref_qadr] - env.reference.qpos(env.phase(data)))
-
     def step(carry, key):
         state, alive = carry
         action = policy(net.params, net.normalizer, state.obs, key, deterministic=not stochastic)
         state = jax.vmap(env.step)(state, action)
-        errors = jax.vmap(joint_errors)(state)
+        errors = jnp.abs(jax.vmap(env.joint_errors)(state.pipeline_state))
         return (state, alive * (1.0 - state.done)), (errors, alive, state.metrics["joint_error"])
 
     @jax.jit

@@ -464,6 +464,12 @@ class GaitEnv(Env):
             )
         return {"state": state, "critic": critic}
 
+    def joint_errors(self, data, phase=None) -> jax.Array:
+        """Angle minus reference angle of the tracked leg joints (`reference.joint_names`, rad): what
+        termination reads (`reward_terms`) and `benchmarks.termination` reports."""
+        phase = self.phase(data) if phase is None else phase
+        return data.qpos[self._ref_qadr] - self.reference.qpos(phase)
+
     def reward_terms(self, data, prev_act) -> tuple[dict[str, jax.Array], jax.Array]:
         """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the leg-joint error
         that termination reads (`EnvConfig.termination`: RMS or largest)."""
@@ -481,7 +487,7 @@ class GaitEnv(Env):
             self.config.reward, q=q, q_ref=q_ref, qd=qd, qd_ref=qd_ref, rho=self._rho, p=p, p_ref=p_ref,
             act=data.act, prev_act=prev_act, dt=self.config.ctrl_dt,
         )
-        errors = q[:10] - q_ref[:10]
+        errors = self.joint_errors(data, phase)
         if self.config.termination == "any":
             joint_err = jnp.max(jnp.abs(errors))
         else:

@@ -517,6 +517,8 @@ def make_ppo(
     `update_fn(state, axis_name=None) -> (state, metrics)`: one iteration, jit-compiled. With
     `axis_name` (under `shard_map`/`pmap`, envs split over devices, everything else replicated),
     gradients, advantage normalization, normalizer statistics and metrics are averaged over devices.
+    An env with `training_schedule(env_steps) -> {info key: value}` (a curriculum, `GaitEnv`) has those
+    info entries set before each rollout from the env steps taken so far, logged as `schedule/<key>`.
     Both functions are `jax.vmap`-able over seeds; to vmap a transfer init, close over the given trees
     (`jax.vmap(lambda k: init_fn(k, params=p, normalizer=n))(keys)`), since vmap maps keyword arguments.
     """
