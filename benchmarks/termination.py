@@ -70,6 +70,9 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
     env = env_lib.GaitEnv(config)
     policy = ppo.make_policy(env, net.run_config.ppo)
     n_steps = max(1, round(seconds / config.ctrl_dt))
+    schedule = net.metadata.get("schedule") or {}
+    if schedule.get("max_joint_error") is not None:
+        config = dataclasses.replace(config, max_joint_error=float(schedule["max_joint_error"]))
 
     def step(carry, key):
         state, alive = carry
@@ -83,6 +86,8 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
         key_reset, key_noise = jax.random.split(key)
         with env.sized_for(n_envs):
             state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
+        # A curriculum's tolerance where training left it, not where a fresh env starts.
+        state = ppo.with_schedule(state, schedule)
         _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), jax.random.split(key_noise, n_steps))
         return out
 

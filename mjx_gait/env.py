@@ -81,9 +81,15 @@ class EnvConfig:
     max_joint_error_start: float | None = None
     """A curriculum on `max_joint_error`: in training the tolerance starts here and moves linearly to
     `max_joint_error` over the first `curriculum_steps` env steps of the run (PPO sets it from its
-    env-step counter before each rollout). None: constant. Evaluation uses `max_joint_error`."""
+    env-step counter before each rollout), or adaptively (`curriculum_min_length`). None: constant.
+    Evaluation uses `max_joint_error`."""
     curriculum_steps: int = 0
     """Env steps over which `max_joint_error_start` moves to `max_joint_error` (needs a start)."""
+    curriculum_min_length: float | None = None
+    """Makes the curriculum adaptive: after each rollout PPO moves the tolerance by one iteration's share
+    of `curriculum_steps` towards `max_joint_error` while the rollout's expected episode length (control
+    steps, 1 / its termination rate) is at least this, and back towards the start while it is shorter.
+    The tolerance then waits at the edge the policy can hold. None: linear in env steps."""
     max_pelvis_lag: float | None = None
     """Termination when the pelvis is more than this (m) behind or ahead of a point that leaves the
     episode's start at `target_speed` along x. None (the paper's rules) lets a policy stand still or
@@ -148,10 +154,19 @@ class EnvConfig:
                     f"curriculum_steps must be an integer >= 1 env steps with max_joint_error_start, got "
                     f"{self.curriculum_steps!r}"
                 )
-        elif self.curriculum_steps != 0:
+            if self.curriculum_min_length is not None and (
+                isinstance(self.curriculum_min_length, bool)
+                or not 1 <= self.curriculum_min_length <= self.episode_length
+            ):
+                raise ValueError(
+                    f"curriculum_min_length must be in [1, episode_length={self.episode_length}] control "
+                    f"steps or null (a linear curriculum), got {self.curriculum_min_length!r}"
+                )
+        elif self.curriculum_steps != 0 or self.curriculum_min_length is not None:
             raise ValueError(
-                f"curriculum_steps={self.curriculum_steps!r} needs max_joint_error_start (the tolerance "
-                f"the curriculum starts from); without one it must be 0"
+                f"curriculum_steps={self.curriculum_steps!r} and curriculum_min_length="
+                f"{self.curriculum_min_length!r} need max_joint_error_start (the tolerance the curriculum "
+                f"starts from); without one they must be 0 and null"
             )
         if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
             raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")
@@ -327,19 +342,44 @@ class GaitEnv(Env):
         metrics.update({"joint_error": zero, "pelvis_lag": zero, "exo_torque": zero, "reward": zero})
         # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
         info = {"start_time": data.time}
-        if self.config.max_joint_error_start is not None:
-            # Kept through auto-reset like start_time; PPO overwrites it from `training_schedule`.
-            info["max_joint_error"] = jnp.asarray(self.config.max_joint_error, jnp.float32)
+        # Kept through auto-reset like start_time; PPO sets them before or after each rollout.
+        info.update({k: jnp.asarray(v, jnp.float32) for k, v in self.schedule_start.items()})
         return State(data, obs, zero, zero, metrics, info)
 
     def training_schedule(self, env_steps: jax.Array) -> dict[str, jax.Array]:
         """Info entries that training sets before each rollout, after `env_steps` env steps of the run
         (`ppo.make_ppo`): the curriculum's joint-error tolerance, or nothing without one."""
         cfg = self.config
-        if cfg.max_joint_error_start is None:
+        if cfg.max_joint_error_start is None or cfg.curriculum_min_length is not None:
             return {}
         done = jnp.clip(jnp.asarray(env_steps, jnp.float32) / cfg.curriculum_steps, 0.0, 1.0)
         limit = cfg.max_joint_error_start + (cfg.max_joint_error - cfg.max_joint_error_start) * done
+        return {"max_joint_error": limit.astype(jnp.float32)}
+
+    @property
+    def schedule_start(self) -> dict[str, float]:
+        """The info entries a curriculum moves in training, as a fresh env holds them: the final
+        tolerance (what evaluation applies) for a linear curriculum, whose values PPO sets before each
+        rollout, and the start for an adaptive one, which PPO moves after each. Checkpoints record them."""
+        cfg = self.config
+        if cfg.max_joint_error_start is None:
+            return {}
+        adaptive = cfg.curriculum_min_length is not None
+        return {"max_joint_error": cfg.max_joint_error_start if adaptive else cfg.max_joint_error}
+
+    def adapt_schedule(
+        self, info: dict, termination_rate: jax.Array, env_steps: int
+    ) -> dict[str, jax.Array]:
+        """The adaptive curriculum's next tolerance, after a rollout of `env_steps` env steps (all envs)
+        whose share of steps that ended an episode was `termination_rate`; nothing without one."""
+        cfg = self.config
+        if cfg.max_joint_error_start is None or cfg.curriculum_min_length is None:
+            return {}
+        start, final = cfg.max_joint_error_start, cfg.max_joint_error
+        move = (final - start) * env_steps / cfg.curriculum_steps
+        holds = termination_rate * cfg.curriculum_min_length <= 1.0
+        limit = jnp.mean(info["max_joint_error"]) + jnp.where(holds, move, -move)
+        limit = jnp.clip(limit, min(start, final), max(start, final))
         return {"max_joint_error": limit.astype(jnp.float32)}
 
     def step(self, state: State, action: jax.Array) -> State:

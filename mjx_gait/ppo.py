@@ -305,6 +305,35 @@ def _observation_sizes(env: Env, config: PPOConfig) -> dict[str, int]:
     return out
 
 
+def schedule_values(env: Env, env_state: State, members: int | None = None) -> dict:
+    """A curriculum's values now (the info keys of `env.schedule_start`), as a checkpoint's metadata
+    records them: floats from an env state `[num_envs]`, or with `members`, lists of one float per
+    member from a vmapped one `[members, num_envs]`. Every env of a member holds the same value."""
+    out = {}
+    for name in getattr(env, "schedule_start", {}):
+        value = np.asarray(env_state.info[name], np.float64)
+        out[name] = float(value.mean()) if members is None else value.reshape(members, -1).mean(1).tolist()
+    return out
+
+
+def with_schedule(env_state: State, values: Mapping | None) -> State:
+    """`env_state` with recorded curriculum values (`schedule_values`) set in every env: a compact
+    checkpoint's resume, whose fresh resets would otherwise restart an adaptive curriculum."""
+    if not values:
+        return env_state
+    info = dict(env_state.info)
+    for name, value in values.items():
+        if name not in info:
+            raise ValueError(
+                f"the checkpoint records a curriculum value {name!r} that this env does not hold "
+                f"(its info keys: {sorted(info)})"
+            )
+        value = jnp.asarray(value, info[name].dtype)
+        value = value.reshape(value.shape + (1,) * (info[name].ndim - value.ndim))
+        info[name] = jnp.broadcast_to(value, info[name].shape)
+    return env_state.replace(info=info)
+
+
 def make_networks(env: Env, config: PPOConfig) -> networks.PPONetworks:
     """One actor per agent of `env.agent_actions`, sized from the env and the config."""
     layout = agent_layout(env)
@@ -519,6 +548,9 @@ def make_ppo(
     gradients, advantage normalization, normalizer statistics and metrics are averaged over devices.
     An env with `training_schedule(env_steps) -> {info key: value}` (a curriculum, `GaitEnv`) has those
     info entries set before each rollout from the env steps taken so far, logged as `schedule/<key>`.
+    One with `adapt_schedule(info, termination_rate, env_steps) -> {info key: value}` (an adaptive
+    curriculum) has them set after each rollout from that rollout's termination rate (averaged over
+    devices) and env steps; `schedule/<key>` then logs the value the rollout ran with.
     Both functions are `jax.vmap`-able over seeds; to vmap a transfer init, close over the given trees
     (`jax.vmap(lambda k: init_fn(k, params=p, normalizer=n))(keys)`), since vmap maps keyword arguments.
     """
@@ -532,16 +564,28 @@ def make_ppo(
     normalize = _make_normalize(config)
     policy_key, value_key = config.policy_obs_key, config.value_obs_key
     schedule = getattr(env, "training_schedule", None)
+    adapt = getattr(env, "adapt_schedule", None)
+
+    def set_info(env_state: State, values: Mapping[str, jax.Array]) -> State:
+        info = dict(env_state.info)
+        for name, value in values.items():
+            info[name] = jnp.broadcast_to(value, info[name].shape).astype(info[name].dtype)
+        return env_state.replace(info=info)
 
     def apply_schedule(env_state: State, env_steps: UInt64) -> tuple[State, Metrics]:
         # A curriculum (`GaitEnv.training_schedule`): info entries set from the run's env-step count.
         if schedule is None:
             return env_state, {}
         values = schedule(env_steps.hi.astype(jnp.float32) * 2.0**32 + env_steps.lo.astype(jnp.float32))
-        info = dict(env_state.info)
-        for name, value in values.items():
-            info[name] = jnp.broadcast_to(value, info[name].shape).astype(info[name].dtype)
-        return env_state.replace(info=info), {f"schedule/{name}": v for name, v in values.items()}
+        return set_info(env_state, values), {f"schedule/{name}": v for name, v in values.items()}
+
+    def adapt_after_rollout(env_state: State, used: Mapping, data: Transition, steps: int, axis_name):
+        # An adaptive curriculum (`GaitEnv.adapt_schedule`): the next rollout's values from this one's.
+        if adapt is None:
+            return env_state, {}
+        values = adapt(env_state.info, _global_mean(data.termination, axis_name), steps)
+        logged = {f"schedule/{name}": _global_mean(used[name], axis_name) for name in values}
+        return set_info(env_state, values), logged
 
     def init_fn(rng: jax.Array, params: Mapping | None = None, normalizer=None) -> TrainState:
         key_params, key_env, key_state = jax.random.split(_as_raw_key(rng), 3)
@@ -637,7 +681,12 @@ def make_ppo(
         offset = 0 if axis_name is None else jax.lax.axis_index(axis_name) * num_local_envs
         env_ids = offset + jnp.arange(num_local_envs)
         env_state, schedule_metrics = apply_schedule(state.env_state, state.env_steps)
+        used_info = env_state.info
         env_state, data = rollout(state.params, state.normalizer, env_state, key_rollout, env_ids)
+        num_devices = 1 if axis_name is None else jax.lax.axis_size(axis_name)
+        steps = num_devices * num_local_envs * config.unroll_length * config.action_repeat
+        env_state, adapted_metrics = adapt_after_rollout(env_state, used_info, data, steps, axis_name)
+        schedule_metrics = {**schedule_metrics, **adapted_metrics}
 
         last_obs = normalize(state.normalizer, env_state.obs)
         bootstrap_value = ppo_networks.critic.apply(state.params[networks.CRITIC], last_obs[value_key])
@@ -675,8 +724,6 @@ def make_ppo(
         if config.normalize_observations:
             normalizer = running_statistics.update(normalizer, data.observation, pmap_axis_name=axis_name)
 
-        num_devices = 1 if axis_name is None else jax.lax.axis_size(axis_name)
-        steps = num_devices * num_local_envs * config.unroll_length * config.action_repeat
         new_state = TrainState(
             params=params,
             opt_state=opt_state,

@@ -300,7 +300,7 @@ def train_stage(
             if state.env_state is None:
                 # A compact checkpoint: fresh resets, drawn from a key that differs per resume point.
                 fresh = init_fn(jax.random.fold_in(key, int(state.iteration)))
-                state = state.replace(env_state=fresh.env_state)
+                state = state.replace(env_state=ppo.with_schedule(fresh.env_state, metadata.get("schedule")))
                 how = "compact checkpoint: every env restarts from a fresh reset (not bit-identical)"
             else:
                 how = "full checkpoint: exact continuation"
@@ -351,6 +351,7 @@ def train_stage(
                     "finished": finished,
                     "wall_time_s": wall_before + time.perf_counter() - started,
                     "versions": checkpoint.versions(),
+                    "schedule": ppo.schedule_values(env, state.env_state),
                 },
                 env_state=run.checkpoint_env_state,
             )

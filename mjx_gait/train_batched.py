@@ -153,7 +153,9 @@ def train_members(
             if restored[0].env_state is None:
                 # Compact checkpoints: fresh resets from keys that differ per resume point, as train_stage's.
                 fresh = init_fn(jax.vmap(jax.random.fold_in, (0, None))(keys, step))
-                state = state.replace(env_state=fresh.env_state)
+                recorded = [c.read_json("metadata", step).get("schedule") or {} for c in checkpointers]
+                values = {k: [r[k] for r in recorded] for k in recorded[0]}
+                state = state.replace(env_state=ppo.with_schedule(fresh.env_state, values))
                 how = "compact checkpoints: every env restarts from a fresh reset (not bit-identical)"
             else:
                 how = "full checkpoints: exact continuation"
@@ -186,6 +188,7 @@ def train_members(
         rows: list[dict] = [{} for _ in flat]
 
         def save(state, finished: bool) -> None:
+            schedule = ppo.schedule_values(env, state.env_state, members=len(flat))
             host = jax.device_get(state if run.checkpoint_env_state else state.replace(env_state=None))
             metadata = {
                 "num_iterations": total,
@@ -198,7 +201,8 @@ def train_members(
                 c.save(
                     one,
                     config_dicts[i],
-                    {**metadata, "env_steps": int(one.env_steps)},
+                    {**metadata, "env_steps": int(one.env_steps),
+                     "schedule": {k: v[i] for k, v in schedule.items()}},
                     env_state=run.checkpoint_env_state,
                 )
                 last_saved[i] = c.directory / str(int(one.iteration))

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_env import ToyReachEnv
+from toy_env import CurriculumToyEnv, ToyReachEnv
 
 from mjx_gait import checkpoint, ppo, train
 from mjx_gait import config as config_lib
@@ -342,6 +342,36 @@ def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
     assert int(resumed.state.normalizer.count) == 4 * 128
 
 
+def test_compact_resume_carries_an_adaptive_curriculum_on(tmp_path):
+    quiet = dict(progress=False, log=lambda _: None)
+    with pytest.raises(_Killed):
+        train.train_stage(COMPACT_RUN, tmp_path / "run", env=CurriculumToyEnv(exo=False),
+                          on_iteration=kill_after_3, **quiet)
+    rows = checkpoint.read_progress(tmp_path / "run")
+    after_2 = rows[0]["rollout/termination_rate"] + rows[1]["rollout/termination_rate"] + 2.0
+    # The checkpoint of iteration 2 records where the curriculum stood; its fresh resets hold 0 ...
+    recorded = checkpoint.Checkpointer(tmp_path / "run").read_json("metadata")["schedule"]
+    assert recorded == {"stage": pytest.approx(after_2, rel=1e-6)}
+    train.train_stage(COMPACT_RUN, tmp_path / "run", resume=True, env=CurriculumToyEnv(exo=False),
+                      **quiet)
+    # ... and the resumed rollouts go on from it.
+    rows = checkpoint.read_progress(tmp_path / "run")
+    assert len(rows) == 4
+    stage = 0.0
+    for row in rows:
+        assert row["env/stage"] == row["schedule/stage"] == pytest.approx(stage, rel=1e-6, abs=1e-7)
+        stage += 1.0 + row["rollout/termination_rate"]
+    with pytest.raises(ValueError, match=r"curriculum value 'lesson' that this env does not hold"):
+        ppo.with_schedule(_one_update_state()[1].env_state, {"lesson": 1.0})
+    # Vmapped members (train_batched) record and get back one value each.
+    env = CurriculumToyEnv(exo=False)
+    one = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    members = ppo.with_schedule(jax.tree.map(lambda *x: jnp.stack(x), one, one), {"stage": [1.0, 2.0]})
+    np.testing.assert_array_equal(np.asarray(members.info["stage"]), [[1.0] * 3, [2.0] * 3])
+    assert ppo.schedule_values(env, members, members=2) == {"stage": [1.0, 2.0]}
+    assert ppo.schedule_values(env, one) == {"stage": 0.0}
+
+
 def _flip_bytes(path, count=200):
     data = bytearray(path.read_bytes())
     for i in range(min(count, len(data))):
@@ -452,7 +482,7 @@ kept.messages.clear()
 
 sys.path.insert(0, sys.argv[2])
 import jax  # noqa: E402
-from toy_env import ToyReachEnv  # noqa: E402
+from toy_env import CurriculumToyEnv, ToyReachEnv  # noqa: E402
 from mjx_gait import config as config_lib, ppo  # noqa: E402
 
 run = config_lib.RunConfig(ppo=ppo.PRESETS["tiny"])

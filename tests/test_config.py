@@ -60,7 +60,8 @@ def test_old_layout_is_read_with_identical_values(old):
     assert {name: flat.get(name) for name in expected} == expected
     added = set(flat) - set(expected)
     defaults = {"env.max_pelvis_lag": None, "ppo.network.initial_mean": {}}
-    defaults.update({"env.max_joint_error_start": None, "env.curriculum_steps": 0})
+    defaults.update({"env.max_joint_error_start": None, "env.curriculum_steps": 0,
+                     "env.curriculum_min_length": None})
     defaults["ppo.network.agent_log_std_init"] = {}
     assert added <= set(defaults) and all(flat[name] == defaults[name] for name in added)
     # Today's layout passes through unchanged and round-trips.
@@ -114,6 +115,7 @@ def test_migration_refuses_what_no_run_can_have_written(old):
     requested = config.run_config_from_dict(old)
     lag = requested.env.max_pelvis_lag
     assert config.resume_differences(broken, requested) == [
+        "env.curriculum_min_length: stored (absent), requested None",
         "env.curriculum_steps: stored (absent), requested 0",
         "env.max_joint_error_start: stored (absent), requested None",
         f"env.max_pelvis_lag: stored (absent), requested {lag!r}",

@@ -105,6 +105,33 @@ def test_joint_error_curriculum_moves_the_tolerance_that_ends_an_episode(exo_env
     # A curriculum env's reset carries a tolerance in info (the final one, what evaluation applies), so
     # that auto-reset keeps it; traced only (compiling a second reset costs 20 s).
     assert jax.eval_shape(cur.reset, jax.random.PRNGKey(4)).info["max_joint_error"].shape == ()
+    assert cur.schedule_start == {"max_joint_error": 0.5}
+    assert cur.adapt_schedule({"max_joint_error": jnp.ones(3)}, jnp.asarray(0.5), 100) == {}
+
+
+def test_adaptive_curriculum_tightens_while_episodes_stay_long_and_loosens_when_they_do_not(exo_env):
+    cur = copy.copy(exo_env)
+    cur.config = dataclasses.replace(
+        exo_env.config, max_joint_error=0.5, max_joint_error_start=1.0, curriculum_steps=1000,
+        curriculum_min_length=50,
+    )
+    assert cur.schedule_start == {"max_joint_error": 1.0}  # a fresh env starts at the start
+    assert cur.training_schedule(jnp.asarray(400)) == {}  # nothing set before a rollout
+
+    def after(limit, rate, steps=100):
+        info = {"max_joint_error": jnp.full(4, limit, jnp.float32)}
+        return float(cur.adapt_schedule(info, jnp.asarray(rate), steps)["max_joint_error"])
+
+    # One iteration of 100 env steps moves it by 100 / 1000 of (0.5 - 1.0): 0.05 rad.
+    assert after(0.8, 1 / 60) == pytest.approx(0.75)  # expected length 60 >= 50: tighten
+    assert after(0.8, 1 / 50) == pytest.approx(0.75)  # exactly 50 holds
+    assert after(0.8, 1 / 40) == pytest.approx(0.85)  # 40 < 50: loosen
+    assert after(0.52, 0.0) == pytest.approx(0.5)  # clipped at the final tolerance
+    assert after(0.98, 1.0) == pytest.approx(1.0)  # and at the start
+    with pytest.raises(ValueError, match=r"curriculum_min_length must be in \[1, episode_length=300\].*400"):
+        dataclasses.replace(cur.config, curriculum_min_length=400)
+    with pytest.raises(ValueError, match=r"curriculum_min_length=50 need max_joint_error_start"):
+        dataclasses.replace(cur.config, max_joint_error_start=None, curriculum_steps=0)
 
 
 def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch):

@@ -609,3 +609,29 @@ def test_training_schedule_reaches_every_env_step_of_the_rollout():
     # An env without a schedule logs none.
     plain_init, plain_update = ppo.make_ppo(ToyReachEnv(exo=True), TINY, episode_length=TOY_EPISODE)
     assert not any(k.startswith("schedule/") for k in plain_update(plain_init(jax.random.PRNGKey(0)))[1])
+
+
+class _AdaptiveToyEnv(_ScheduledToyEnv):
+    """Its value is moved after each rollout from that rollout's termination rate and env steps."""
+
+    def training_schedule(self, env_steps):
+        return {}
+
+    def adapt_schedule(self, info, termination_rate, env_steps):
+        return {"seen": jnp.mean(info["seen"]) + termination_rate + env_steps}
+
+
+def test_adaptive_schedule_moves_after_each_rollout_from_its_termination_rate():
+    init_fn, update_fn = ppo.make_ppo(_AdaptiveToyEnv(exo=True), TINY, episode_length=TOY_EPISODE)
+    state = init_fn(jax.random.PRNGKey(0))
+    per_iteration = TINY.env_steps_per_iteration
+    expected, rates = 0.0, []
+    for _ in range(3):
+        state, metrics = update_fn(state)
+        # The rollout ran with the value left by the previous one, and hands on its own.
+        assert float(metrics["env/seen"]) == pytest.approx(expected, rel=1e-6)
+        assert float(metrics["schedule/seen"]) == pytest.approx(expected, rel=1e-6)
+        rates.append(float(metrics["rollout/termination_rate"]))
+        expected += rates[-1] + per_iteration
+        np.testing.assert_allclose(np.asarray(state.env_state.info["seen"]), expected, rtol=1e-6)
+    assert max(rates) > 0  # episodes ended, so the rate that was handed on is not trivially 0

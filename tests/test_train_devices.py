@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from toy_env import ToyReachEnv
+from toy_env import CurriculumToyEnv
 
 from mjx_gait import checkpoint, train
 
@@ -31,10 +31,10 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent(
     tests_dir, root = sys.argv[1:3]
     sys.path.insert(0, tests_dir)
     import jax
-    from toy_env import ToyReachEnv
+    from toy_env import CurriculumToyEnv
     from mjx_gait import train
 
-    train.build_env = lambda c: ToyReachEnv(exo=c.exo)
+    train.build_env = lambda c: CurriculumToyEnv(exo=c.exo)
     common, two, three = json.loads(sys.argv[3]), json.loads(sys.argv[4]), json.loads(sys.argv[5])
     codes = [train.main(["--devices", "all", *two, *common, "--output-dir", f"{root}/A"])]
     shutil.copytree(f"{root}/A", f"{root}/A_on_1")  # resumed on one device by the test
@@ -52,7 +52,8 @@ _TWO_DEVICE_SCRIPT = textwrap.dedent(
 
 @pytest.fixture
 def toy_env(monkeypatch):
-    monkeypatch.setattr(train, "build_env", lambda env_config: ToyReachEnv(exo=env_config.exo))
+    # An adaptive curriculum's values too must not depend on the device count (`_assert_same_curve`).
+    monkeypatch.setattr(train, "build_env", lambda env_config: CurriculumToyEnv(exo=env_config.exo))
 
 
 def _networks(run_dir: Path, iteration: int):

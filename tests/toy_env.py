@@ -105,3 +105,23 @@ class ToyStrengthEnv(ToyReachEnv):
             return jax.vmap(self.with_strength)(jnp.asarray(alphas, jnp.float32)), {"gain": 0}
 
         return randomize
+
+
+class CurriculumToyEnv(ToyReachEnv):
+    """ToyReachEnv with an adaptive curriculum's contract (`GaitEnv.adapt_schedule`): its info value
+    `stage` starts at 0 and after each rollout grows by 1 plus the rollout's termination rate, so a rate
+    that is not the global one (over devices) shows. The step metrics copy what each step saw."""
+
+    schedule_start = {"stage": 0.0}
+
+    def reset(self, rng: jax.Array) -> State:
+        state = super().reset(rng)
+        return state.replace(info={**state.info, "stage": jnp.zeros(())},
+                             metrics={**state.metrics, "stage": jnp.zeros(())})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        out = super().step(state, action)
+        return out.replace(metrics={**out.metrics, "stage": state.info["stage"]})
+
+    def adapt_schedule(self, info, termination_rate, env_steps):
+        return {"stage": jnp.mean(info["stage"]) + 1.0 + termination_rate}
