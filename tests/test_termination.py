@@ -57,3 +57,23 @@ def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
     assert "| any | 1.00 |" in termination.markdown(summary, "results/baseline")
     if stochastic:  # the same resets (same seed), sampled actions: other errors
         assert np.abs(deterministic["errors"] - errors).max() > 1e-3
+
+
+@pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
+def test_a_curriculum_checkpoint_is_judged_under_the_tolerance_it_was_trained_with_last(tmp_path):
+    import json
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(BASELINE, run)
+    (step_dir,) = (run / "checkpoints").iterdir()
+    config_file, metadata_file = step_dir / "config" / "metadata", step_dir / "metadata" / "metadata"
+    config = json.loads(config_file.read_text())
+    config["env"].update(max_joint_error_start=0.6, max_joint_error=0.5, curriculum_steps=1000)
+    config_file.write_text(json.dumps(config))
+    metadata = json.loads(metadata_file.read_text())
+    # Where training left it: tighter than any error of a step, so every episode ends on its first.
+    metadata_file.write_text(json.dumps({**metadata, "schedule": {"max_joint_error": 1e-3}}))
+    out = termination.rollout_errors(run, n_envs=2, seconds=0.1)
+    assert out["config"].max_joint_error == pytest.approx(1e-3)
+    np.testing.assert_array_equal(out["alive"], [[True, True], [False, False], [False, False]])
