@@ -163,10 +163,12 @@ class EnvConfig:
                     f"steps or null (a linear curriculum), got {self.curriculum_min_length!r}"
                 )
         elif self.curriculum_steps != 0 or self.curriculum_min_length is not None:
+            given = [f"{name}={getattr(self, name)!r}" for name, off in
+                     (("curriculum_steps", 0), ("curriculum_min_length", None)) if getattr(self, name) != off]
             raise ValueError(
-                f"curriculum_steps={self.curriculum_steps!r} and curriculum_min_length="
-                f"{self.curriculum_min_length!r} need max_joint_error_start (the tolerance the curriculum "
-                f"starts from); without one they must be 0 and null"
+                f"{' and '.join(given)} {'need' if len(given) > 1 else 'needs'} max_joint_error_start (the "
+                f"tolerance the curriculum starts from); without one curriculum_steps must be 0 and "
+                f"curriculum_min_length null"
             )
         if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
             raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")

@@ -317,8 +317,9 @@ def schedule_values(env: Env, env_state: State, members: int | None = None) -> d
 
 
 def with_schedule(env_state: State, values: Mapping | None) -> State:
-    """`env_state` with recorded curriculum values (`schedule_values`) set in every env: a compact
-    checkpoint's resume, whose fresh resets would otherwise restart an adaptive curriculum."""
+    """`env_state` with curriculum values set in every env: by PPO around each rollout, and from a
+    compact checkpoint's record (`schedule_values`) on resume, since fresh resets would otherwise restart
+    an adaptive curriculum. A value is a scalar, or one per member of a vmapped state."""
     if not values:
         return env_state
     info = dict(env_state.info)
@@ -566,18 +567,12 @@ def make_ppo(
     schedule = getattr(env, "training_schedule", None)
     adapt = getattr(env, "adapt_schedule", None)
 
-    def set_info(env_state: State, values: Mapping[str, jax.Array]) -> State:
-        info = dict(env_state.info)
-        for name, value in values.items():
-            info[name] = jnp.broadcast_to(value, info[name].shape).astype(info[name].dtype)
-        return env_state.replace(info=info)
-
     def apply_schedule(env_state: State, env_steps: UInt64) -> tuple[State, Metrics]:
         # A curriculum (`GaitEnv.training_schedule`): info entries set from the run's env-step count.
         if schedule is None:
             return env_state, {}
         values = schedule(env_steps.hi.astype(jnp.float32) * 2.0**32 + env_steps.lo.astype(jnp.float32))
-        return set_info(env_state, values), {f"schedule/{name}": v for name, v in values.items()}
+        return with_schedule(env_state, values), {f"schedule/{name}": v for name, v in values.items()}
 
     def adapt_after_rollout(env_state: State, used: Mapping, data: Transition, steps: int, axis_name):
         # An adaptive curriculum (`GaitEnv.adapt_schedule`): the next rollout's values from this one's.
@@ -585,7 +580,7 @@ def make_ppo(
             return env_state, {}
         values = adapt(env_state.info, _global_mean(data.termination, axis_name), steps)
         logged = {f"schedule/{name}": _global_mean(used[name], axis_name) for name in values}
-        return set_info(env_state, values), logged
+        return with_schedule(env_state, values), logged
 
     def init_fn(rng: jax.Array, params: Mapping | None = None, normalizer=None) -> TrainState:
         key_params, key_env, key_state = jax.random.split(_as_raw_key(rng), 3)

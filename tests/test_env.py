@@ -130,7 +130,7 @@ def test_adaptive_curriculum_tightens_while_episodes_stay_long_and_loosens_when_
     assert after(0.98, 1.0) == pytest.approx(1.0)  # and at the start
     with pytest.raises(ValueError, match=r"curriculum_min_length must be in \[1, episode_length=300\].*400"):
         dataclasses.replace(cur.config, curriculum_min_length=400)
-    with pytest.raises(ValueError, match=r"curriculum_min_length=50 need max_joint_error_start"):
+    with pytest.raises(ValueError, match=r"curriculum_min_length=50 needs max_joint_error_start"):
         dataclasses.replace(cur.config, max_joint_error_start=None, curriculum_steps=0)
 
 
