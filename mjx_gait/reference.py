@@ -277,7 +277,8 @@ class ReferenceGait:
         return self.replace(coeffs=shift(self.coeffs), pelvis_coeffs=shift(self.pelvis_coeffs))
 
     def symmetrized(self) -> ReferenceGait:
-        """Left-right symmetric version: each leg the mean of itself and the other leg half a cycle away.
+        """Left-right symmetric version: each leg the mean of itself and the other leg's mirror image half
+        a cycle away (in myolegs26 the mirror image negates hip adduction and rotation: `MIRROR_SIGNS`).
 
         The pelvis keeps its symmetric parts: pitch and forward velocity (even harmonics), roll and yaw
         (odd harmonics, which change sign half a cycle later).
@@ -287,15 +288,20 @@ class ReferenceGait:
         n = np.r_[0, np.arange(1, h + 1), np.arange(1, h + 1)]
         half = (-1.0) ** n  # q(phase + 1/2) flips the odd harmonics
         rows = list(self.coeffs)
-        for side_r, side_l in ((self.index(f"{j}_r"), self.index(f"{j}_l")) for j in _SIDED_JOINTS):
-            right = 0.5 * (self.coeffs[side_r] + half * self.coeffs[side_l])
-            rows[side_r], rows[side_l] = right, half * right
+        for j in _SIDED_JOINTS:
+            side_r, side_l, mirror = self.index(f"{j}_r"), self.index(f"{j}_l"), MIRROR_SIGNS.get(j, 1.0)
+            right = 0.5 * (self.coeffs[side_r] + mirror * half * self.coeffs[side_l])
+            rows[side_r], rows[side_l] = right, mirror * half * right
         even = (n % 2 == 0).astype(np.float64)
         mask = np.stack([1.0 - even, even, 1.0 - even, even])
         return self.replace(coeffs=xp.stack(rows), pelvis_coeffs=self.pelvis_coeffs * mask)
 
 
 _SIDED_JOINTS = ("hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle")
+MIRROR_SIGNS: Mapping[str, float] = {"hip_adduction": -1.0, "hip_rotation": -1.0}
+"""Left angle = sign x right angle for the mirror image of a leg pose: myolegs26's left hip adduction and
+rotation axes are the right ones, not mirrored (`myolegs26_chain.xml`; tests/test_reference.py checks it on
+the model), so the same anatomical motion has the opposite sign on the left."""
 
 
 def _xp(*values):

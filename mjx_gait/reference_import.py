@@ -38,6 +38,7 @@ from mjx_gait import strides as strides_lib
 from mjx_gait.reference import (
     _PELVIS_ANGLES,
     MAX_ANGLE,
+    MIRROR_SIGNS,
     PELVIS_CHANNELS,
     REFERENCE_JOINTS,
     ReferenceFileError,
@@ -62,7 +63,7 @@ positive on both sides, knee flexion positive: OpenSim Rajagopal 2016, MyoSuite 
 sample CSV) to myolegs26, whose knee flexion is negative and whose left hip adduction/rotation axes are not
 mirrored (positive = abduction / external rotation on the left). Joints not listed keep their sign."""
 
-GAIT2392_SIGNS: Mapping[str, float] = {"hip_adduction_l": -1.0, "hip_rotation_l": -1.0}
+GAIT2392_SIGNS: Mapping[str, float] = {f"{joint}_l": sign for joint, sign in MIRROR_SIGNS.items()}
 """Factors from OpenSim's Gait2392 family (Gait2392, Gait2354, Gait10dof18musc: knee flexion negative as in
 myolegs26, left hip adduction/internal rotation positive: the left hip axes are mirrored) to myolegs26."""
 

@@ -183,11 +183,40 @@ def test_shift_and_symmetry(ref):
     q = np.asarray(sym.qpos(p))
     q_half = np.asarray(sym.qpos(p + 0.5))
     for j in ("hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle"):
-        np.testing.assert_allclose(q[:, sym.index(f"{j}_l")], q_half[:, sym.index(f"{j}_r")], atol=1e-5)
+        mirror = R.MIRROR_SIGNS.get(j, 1.0)
+        np.testing.assert_allclose(q[:, sym.index(f"{j}_l")], mirror * q_half[:, sym.index(f"{j}_r")],
+                                   atol=1e-5)
+        # Each leg is the mean of itself and the other's mirror image: the patterns survive.
+        original = np.asarray(ref.qpos(p))[:, ref.index(f"{j}_r")]
+        assert np.corrcoef(q[:, sym.index(f"{j}_r")], original)[0, 1] > 0.95, j
     e, e_half = np.asarray(sym.pelvis_euler(p)), np.asarray(sym.pelvis_euler(p + 0.5))
     np.testing.assert_allclose(e[:, 1], e_half[:, 1], atol=1e-6)  # pitch repeats each step
     np.testing.assert_allclose(e[:, [0, 2]], -e_half[:, [0, 2]], atol=1e-6)  # roll and yaw alternate
     assert float(sym.speed) == pytest.approx(float(ref.speed))
+
+
+def test_mirror_signs_follow_the_model_axes_and_the_reference_follows_them(ref):
+    """Reflecting a rotation about axis a by theta across the sagittal plane gives a rotation about S a by
+    -theta (S flips the lateral axis): a left joint whose world axis is +-S (right axis) mirrors the right
+    angle theta with -+theta. From the model's own axes (native MuJoCo, standing pose), then the built-in
+    reference: its left leg half a cycle on is the mirror image of its right (up to the data's asymmetry)."""
+    from mjx_gait import model as model_lib
+
+    model = model_lib.build_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    lateral = data.xpos[model.body("femur_l").id] - data.xpos[model.body("femur_r").id]
+    lateral /= np.linalg.norm(lateral)
+    reflect = np.eye(3) - 2.0 * np.outer(lateral, lateral)
+    q, q_half = np.asarray(ref.qpos(PHASES)), np.asarray(ref.qpos(PHASES + 0.5))
+    for j in ("hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle"):
+        axis_r, axis_l = (data.xaxis[model.joint(f"{j}_{side}").id] for side in "rl")
+        alignment = float(np.dot(axis_l, reflect @ axis_r))
+        assert abs(alignment) > 0.99, (j, alignment)  # the model is mirror-symmetric at rest
+        assert R.MIRROR_SIGNS.get(j, 1.0) == -np.sign(alignment), j
+        mirrored_right = R.MIRROR_SIGNS.get(j, 1.0) * q[:, ref.index(f"{j}_r")]
+        r = np.corrcoef(q_half[:, ref.index(f"{j}_l")], mirrored_right)[0, 1]
+        assert r > 0.85, (j, r)
 
 
 def independent_fk(model, ref, phase):
