@@ -348,7 +348,7 @@ def test_compact_resume_carries_an_adaptive_curriculum_on(tmp_path):
         train.train_stage(COMPACT_RUN, tmp_path / "run", env=CurriculumToyEnv(exo=False),
                           on_iteration=kill_after_3, **quiet)
     rows = checkpoint.read_progress(tmp_path / "run")
-    after_2 = rows[0]["rollout/termination_rate"] + rows[1]["rollout/termination_rate"] + 2.0
+    after_2 = rows[0]["rollout/termination_rate"] + rows[1]["rollout/termination_rate"] + 0.256
     # The checkpoint of iteration 2 records where the curriculum stood; its fresh resets hold 0 ...
     recorded = checkpoint.Checkpointer(tmp_path / "run").read_json("metadata")["schedule"]
     assert recorded == {"stage": pytest.approx(after_2, rel=1e-6)}
@@ -359,8 +359,9 @@ def test_compact_resume_carries_an_adaptive_curriculum_on(tmp_path):
     assert len(rows) == 4
     stage = 0.0
     for row in rows:
-        assert row["env/stage"] == row["schedule/stage"] == pytest.approx(stage, rel=1e-6, abs=1e-7)
-        stage += 1.0 + row["rollout/termination_rate"]
+        assert row["env/stage"] == pytest.approx(stage, rel=1e-5, abs=1e-7)
+        assert row["schedule/stage"] == pytest.approx(stage, rel=1e-5, abs=1e-7)
+        stage += 0.128 + row["rollout/termination_rate"]  # 128 env steps an iteration
     with pytest.raises(ValueError, match=r"curriculum value 'lesson' that this env does not hold"):
         ppo.with_schedule(_one_update_state()[1].env_state, {"lesson": 1.0})
     # Vmapped members (train_batched) record and get back one value each.

@@ -15,7 +15,7 @@ import numpy as np
 import optax
 import pytest
 from brax.training.acme import running_statistics
-from toy_env import ToyReachEnv
+from toy_env import CurriculumToyEnv, ToyReachEnv
 
 from mjx_gait import losses, networks, ppo, wrappers
 from mjx_gait.networks import gaussian_log_prob
@@ -611,27 +611,17 @@ def test_training_schedule_reaches_every_env_step_of_the_rollout():
     assert not any(k.startswith("schedule/") for k in plain_update(plain_init(jax.random.PRNGKey(0)))[1])
 
 
-class _AdaptiveToyEnv(_ScheduledToyEnv):
-    """Its value is moved after each rollout from that rollout's termination rate and env steps."""
-
-    def training_schedule(self, env_steps):
-        return {}
-
-    def adapt_schedule(self, info, termination_rate, env_steps):
-        return {"seen": jnp.mean(info["seen"]) + termination_rate + env_steps}
-
-
 def test_adaptive_schedule_moves_after_each_rollout_from_its_termination_rate():
-    init_fn, update_fn = ppo.make_ppo(_AdaptiveToyEnv(exo=True), TINY, episode_length=TOY_EPISODE)
+    init_fn, update_fn = ppo.make_ppo(CurriculumToyEnv(exo=True), TINY, episode_length=TOY_EPISODE)
     state = init_fn(jax.random.PRNGKey(0))
     per_iteration = TINY.env_steps_per_iteration
     expected, rates = 0.0, []
     for _ in range(3):
         state, metrics = update_fn(state)
         # The rollout ran with the value left by the previous one, and hands on its own.
-        assert float(metrics["env/seen"]) == pytest.approx(expected, rel=1e-6)
-        assert float(metrics["schedule/seen"]) == pytest.approx(expected, rel=1e-6)
+        assert float(metrics["env/stage"]) == pytest.approx(expected, rel=1e-5, abs=1e-7)
+        assert float(metrics["schedule/stage"]) == pytest.approx(expected, rel=1e-5, abs=1e-7)
         rates.append(float(metrics["rollout/termination_rate"]))
-        expected += rates[-1] + per_iteration
-        np.testing.assert_allclose(np.asarray(state.env_state.info["seen"]), expected, rtol=1e-6)
+        expected += rates[-1] + per_iteration / 1000.0
+        np.testing.assert_allclose(np.asarray(state.env_state.info["stage"]), expected, rtol=1e-5)
     assert max(rates) > 0  # episodes ended, so the rate that was handed on is not trivially 0

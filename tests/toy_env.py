@@ -109,8 +109,8 @@ class ToyStrengthEnv(ToyReachEnv):
 
 class CurriculumToyEnv(ToyReachEnv):
     """ToyReachEnv with an adaptive curriculum's contract (`GaitEnv.adapt_schedule`): its info value
-    `stage` starts at 0 and after each rollout grows by 1 plus the rollout's termination rate, so a rate
-    that is not the global one (over devices) shows. The step metrics copy what each step saw."""
+    `stage` starts at 0 and after each rollout grows by the rollout's env steps (all devices) / 1000 plus
+    its termination rate. The step metrics copy what each step saw."""
 
     schedule_start = {"stage": 0.0}
 
@@ -124,4 +124,4 @@ class CurriculumToyEnv(ToyReachEnv):
         return out.replace(metrics={**out.metrics, "stage": state.info["stage"]})
 
     def adapt_schedule(self, info, termination_rate, env_steps):
-        return {"stage": jnp.mean(info["stage"]) + 1.0 + termination_rate}
+        return {"stage": jnp.mean(info["stage"]) + env_steps / 1000.0 + termination_rate}
