@@ -483,7 +483,7 @@ kept.messages.clear()
 
 sys.path.insert(0, sys.argv[2])
 import jax  # noqa: E402
-from toy_env import CurriculumToyEnv, ToyReachEnv  # noqa: E402
+from toy_env import ToyReachEnv  # noqa: E402
 from mjx_gait import config as config_lib, ppo  # noqa: E402
 
 run = config_lib.RunConfig(ppo=ppo.PRESETS["tiny"])
