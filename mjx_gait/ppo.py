@@ -326,8 +326,8 @@ def with_schedule(env_state: State, values: Mapping | None) -> State:
     for name, value in values.items():
         if name not in info:
             raise ValueError(
-                f"the checkpoint records a curriculum value {name!r} that this env does not hold "
-                f"(its info keys: {sorted(info)})"
+                f"cannot set curriculum value {name!r} that this env does not hold (its info keys: "
+                f"{sorted(info)}); it came from a checkpoint's metadata `schedule` or the env's schedule hook"
             )
         value = jnp.asarray(value, info[name].dtype)
         value = value.reshape(value.shape + (1,) * (info[name].ndim - value.ndim))
