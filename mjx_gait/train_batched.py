@@ -154,6 +154,13 @@ def train_members(
                 # Compact checkpoints: fresh resets from keys that differ per resume point, as train_stage's.
                 fresh = init_fn(jax.vmap(jax.random.fold_in, (0, None))(keys, step))
                 recorded = [c.read_json("metadata", step).get("schedule") or {} for c in checkpointers]
+                if any(set(r) != set(recorded[0]) for r in recorded):
+                    raise RunError(
+                        f"cannot resume iteration {step}: the members' checkpoints record different "
+                        f"curriculum values (metadata `schedule`): "
+                        + "; ".join(f"{d.name}: {sorted(r)}" for d, r in zip(dirs, recorded, strict=True))
+                        + ". Every member of one batched run must come from the same env options."
+                    )
                 values = {k: [r[k] for r in recorded] for k in recorded[0]}
                 state = state.replace(env_state=ppo.with_schedule(fresh.env_state, values))
                 how = "compact checkpoints: every env restarts from a fresh reset (not bit-identical)"

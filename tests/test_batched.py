@@ -2,6 +2,7 @@
 the parameters of separate runs, one ordinary run directory per member, resume and stops, bad input."""
 
 import dataclasses
+import json
 import re
 import shutil
 import signal
@@ -163,6 +164,23 @@ def test_resume_continues_after_a_kill_during_a_save(batched_dir, baseline, tmp_
         assert checkpoint.latest_metadata(member)["finished"]
     assert train.main([*argv, "--output-dir", str(out), "--resume", "--steps", "512"]) == 0
     assert "already finished (4 members at 4/4 iterations)" in capsys.readouterr().out
+
+
+def test_resume_refuses_members_that_record_different_curricula(batched_dir, baseline, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(batched_dir, out)
+    meta_path = out / "weakness_0.25_seed1" / "checkpoints" / "3" / "metadata" / "metadata"
+    meta = json.loads(meta_path.read_text())
+    meta["schedule"] = {"max_joint_error": 0.9}
+    meta_path.write_text(json.dumps(meta))
+    argv = [*FAST, *WEAK, "--alphas", "0.75,0.25", "--seeds", "2", "--init-checkpoint", str(baseline)]
+    code, text = _exit_code([*argv, "--output-dir", str(out), "--resume", "--steps", "512"], capsys)
+    assert code == 2, text
+    assert "cannot resume iteration 3" in text and "record different curriculum values" in text
+    assert "weakness_0.25_seed1: ['max_joint_error']" in text and "weakness_0.75_seed0: []" in text
+    # Nothing was trained or written past the refused step.
+    for member in out.iterdir():
+        assert [r["iteration"] for r in checkpoint.read_progress(member)] == [1, 2, 3], member
 
 
 def test_time_budget_and_signals_stop_every_member_with_a_checkpoint(baseline, tmp_path):
