@@ -72,6 +72,7 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
     n_steps = max(1, round(seconds / config.ctrl_dt))
     schedule = net.metadata.get("schedule") or {}
     if schedule.get("max_joint_error") is not None:
+        # Only the reported own rule: the env reads its tolerance from the state's info (set below).
         config = dataclasses.replace(config, max_joint_error=float(schedule["max_joint_error"]))
 
     def step(carry, key):
