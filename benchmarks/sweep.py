@@ -85,11 +85,26 @@ def train_command(name: str, argv: list[str], root: Path, args) -> list[str]:
     return command
 
 
+def select_variants(variants: dict[str, list[str]], only: str | None, path) -> dict[str, list[str]]:
+    """The variants named in `only` (comma-separated, in that order), or all of them."""
+    if only is None:
+        return variants
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    unknown = [n for n in names if n not in variants]
+    if not names or unknown:
+        raise SystemExit(f"sweep: --only {only!r} names no variant of {str(path)!r} "
+                         f"({', '.join(map(repr, unknown)) or 'empty'}); it holds {', '.join(variants)}")
+    return {n: variants[n] for n in dict.fromkeys(names)}
+
+
 def run(args) -> int:
-    variants = load_variants(args.variants)
+    variants = select_variants(load_variants(args.variants), args.only, args.variants)
     root = Path(args.root)
     root.mkdir(parents=True, exist_ok=True)
-    (root / "variants.json").write_text(json.dumps(variants, indent=2) + "\n")
+    listed = root / "variants.json"
+    # What collect and plot read: the variants run in this root so far, not only this call's.
+    earlier = load_variants(listed) if listed.exists() else {}
+    listed.write_text(json.dumps({**earlier, **variants}, indent=2) + "\n")
     codes = {}
     if args.concurrent:
         env = dict(os.environ)
@@ -286,6 +301,8 @@ def main(argv=None) -> int:
     p_run.add_argument("--max-minutes", type=float, default=None,
                        help="wall-time budget: per variant with --concurrent, for the whole sweep otherwise")
     p_run.add_argument("--concurrent", action="store_true", help="all variants at once on one device")
+    p_run.add_argument("--only", default=None,
+                       help="comma-separated variant names: run only these (a short GPU window)")
     p_run.add_argument("--checkpoint-every", type=int, default=20)
     p_col = sub.add_parser("collect", help="copy the curves into benchmarks/results/sweeps and plot them")
     p_col.add_argument("--root", required=True)

@@ -3,7 +3,7 @@
 # compiles once per machine); each `follow` call waits up to SECONDS while it runs, then packs every
 # variant's run config, progress.csv and latest compact checkpoint into $OUT/<variant>.tgz (a file each,
 # as the machine returns at most 8 files), plus the logs.
-#   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args...]
+#   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args, e.g. --only anyadapt]
 #   scripts/device_sweep.sh follow SECONDS
 # ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
 set -u

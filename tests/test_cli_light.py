@@ -351,3 +351,24 @@ def test_committed_sweep_variants_build_their_configs(path):
         for section, overrides in ((run.env, args.env), (run.ppo, args.ppo)):
             for field, value in overrides:  # dotted names (reward.qpos) reach nested configs
                 assert functools.reduce(getattr, field.split("."), section) == value, (path.name, name, field)
+
+
+def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, monkeypatch, capsys):
+    from benchmarks import sweep
+
+    variants = tmp_path / "v.json"
+    variants.write_text(json.dumps({"a": ["--preset", "tiny"], "b": ["--seed", "1"], "c": []}))
+    calls = []
+    monkeypatch.setattr(sweep.subprocess, "call", lambda command, **kw: calls.append(command) or 0)
+    root = tmp_path / "root"
+    assert sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", "c,a"]) == 0
+    assert [c[c.index("--output-dir") + 1] for c in calls] == [str(root / "c"), str(root / "a")]
+    assert calls[1][calls[1].index("mjx_gait.train") + 1 :][:2] == ["--preset", "tiny"]
+    # collect/plot read the root's own list: what ran there, this call and earlier ones.
+    assert list(json.loads((root / "variants.json").read_text())) == ["c", "a"]
+    assert sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", "b"]) == 0
+    assert calls[-1][calls[-1].index("--output-dir") + 1] == str(root / "b") and len(calls) == 3
+    assert list(json.loads((root / "variants.json").read_text())) == ["c", "a", "b"]
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", "a,anyadapt"])
+    assert "'anyadapt'" in str(exc.value) and "it holds a, b, c" in str(exc.value)
