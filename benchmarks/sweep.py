@@ -92,8 +92,9 @@ def select_variants(variants: dict[str, list[str]], only: str | None, path) -> d
     names = [n.strip() for n in only.split(",") if n.strip()]
     unknown = [n for n in names if n not in variants]
     if not names or unknown:
-        raise SystemExit(f"sweep: --only {only!r} names no variant of {str(path)!r} "
-                         f"({', '.join(map(repr, unknown)) or 'empty'}); it holds {', '.join(variants)}")
+        what = f"names what {str(path)!r} does not hold ({', '.join(map(repr, unknown))})" if unknown \
+            else "names no variant"
+        raise SystemExit(f"sweep: --only {only!r} {what}; it holds {', '.join(variants)}")
     return {n: variants[n] for n in dict.fromkeys(names)}
 
 

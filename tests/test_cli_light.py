@@ -353,7 +353,7 @@ def test_committed_sweep_variants_build_their_configs(path):
                 assert functools.reduce(getattr, field.split("."), section) == value, (path.name, name, field)
 
 
-def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, monkeypatch, capsys):
+def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, monkeypatch):
     from benchmarks import sweep
 
     variants = tmp_path / "v.json"
@@ -371,4 +371,7 @@ def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, m
     assert list(json.loads((root / "variants.json").read_text())) == ["c", "a", "b"]
     with pytest.raises(SystemExit) as exc:
         sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", "a,anyadapt"])
-    assert "'anyadapt'" in str(exc.value) and "it holds a, b, c" in str(exc.value)
+    assert "does not hold ('anyadapt'); it holds a, b, c" in str(exc.value)
+    with pytest.raises(SystemExit, match="--only ',' names no variant; it holds a, b, c"):
+        sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", ","])
+    assert len(calls) == 3  # a refused call trains nothing
