@@ -91,10 +91,12 @@ def select_variants(variants: dict[str, list[str]], only: str | None, path) -> d
         return variants
     names = [n.strip() for n in only.split(",") if n.strip()]
     unknown = [n for n in names if n not in variants]
-    if not names or unknown:
-        what = f"names what {str(path)!r} does not hold ({', '.join(map(repr, unknown))})" if unknown \
-            else "names no variant"
-        raise SystemExit(f"sweep: --only {only!r} {what}; it holds {', '.join(variants)}")
+    held = f"it holds {', '.join(variants)}"
+    if not names:
+        raise SystemExit(f"sweep: --only {only!r} names no variant; {held}")
+    if unknown:
+        raise SystemExit(f"sweep: --only {only!r} names what {str(path)!r} does not hold "
+                         f"({', '.join(map(repr, unknown))}); {held}")
     return {n: variants[n] for n in dict.fromkeys(names)}
 
 
