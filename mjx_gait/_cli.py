@@ -478,6 +478,14 @@ def evaluate_parser() -> argparse.ArgumentParser:
         default=None,
         help="s; gait cycles before this are transient (default: metrics.MetricsConfig's steady_state_start)",
     )
+    p.add_argument(
+        "--min-swing",
+        type=float,
+        default=None,
+        metavar="S",
+        help="s; a re-contact sooner than this after a toe-off is a drop-out within stance, not a heel "
+        "strike (default: metrics.MetricsConfig's min_swing_time, 0.1; 0 for the paper's 300 ms rule alone)",
+    )
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one or more seeds (envs are pooled)")
     p.add_argument(
         "--sweep",
@@ -497,6 +505,8 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         parser.error(f"--seconds {args.seconds}: must be a positive number")
     if args.steady_state is not None:
         check_steady_state(parser, args.steady_state, args.seconds)
+    if args.min_swing is not None and not (math.isfinite(args.min_swing) and 0 <= args.min_swing < 0.3):
+        parser.error(f"--min-swing {args.min_swing}: must be >= 0 and below 0.3 s (a swing lasts ~0.4 s)")
     alphas = None
     if args.sweep is not None:
         try:

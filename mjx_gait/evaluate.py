@@ -789,6 +789,8 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas
         _cli.check_steady_state(parser, metrics_config.steady_state_start, args.seconds)
     else:
         metrics_config = dataclasses.replace(metrics_config, steady_state_start=args.steady_state)
+    if args.min_swing is not None:
+        metrics_config = dataclasses.replace(metrics_config, min_swing_time=args.min_swing)
     if args.study is not None:
         return _run_study(args, alphas, metrics_config)
     sources = _sources(args, parser)

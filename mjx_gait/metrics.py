@@ -10,6 +10,11 @@ Definitions (paper) and the choices made where the paper is silent:
 - The 300 ms rule: an upward crossing less than `min_step_interval` after the same leg's last *accepted*
   heel strike is not a new step (a bounce or tap; it is merged into the ongoing stance). A crossing at
   exactly the interval counts. The rule runs over the whole trace, before the steady-state selection.
+- The swing rule (not in the paper): an upward crossing less than `min_swing_time` (0.1 s) after the
+  leg's last downward crossing is a drop-out of contact inside stance, not a heel strike. Simulated
+  stance can unload below 0.05 BW for a few samples; at 300+ ms after heel strike the 300 ms rule alone
+  counts that re-contact as a new step and halves the cycle. A real swing lasts about 0.4 s at 1.25 m/s.
+  `min_swing_time=0` gives the paper's rule alone.
 - A gait cycle runs from an accepted heel strike to the next accepted heel strike of the same leg. Its
   toe-off is the *last* downward crossing before the next heel strike, so bounces ignored by the 300 ms
   rule stay inside stance. Stance time is toe-off minus heel strike (s).
@@ -34,6 +39,7 @@ Definitions (paper) and the choices made where the paper is silent:
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -72,6 +78,9 @@ class MetricsConfig:
     """Threshold of the stance ratio on contact / body weight (paper: 0.1); must be >= event_threshold."""
     min_step_interval: float = 0.3
     """s; a contact sooner than this after the leg's last heel strike is not a new step (paper: 300 ms)."""
+    min_swing_time: float = 0.1
+    """s; a contact sooner than this after the leg's last toe-off crossing is a drop-out within stance,
+    not a new step (not in the paper; 0 turns it off)."""
     steady_state_start: float = 2.0
     """s; cycles whose heel strike is earlier are transient and excluded. The paper says only "the final
     portion"; 2 s skips the first strides from the initial pose of a simulated walk. 0 for trimmed data."""
@@ -92,8 +101,10 @@ class MetricsConfig:
                 f"need 0 < event_threshold <= stance_threshold, got {self.event_threshold}, "
                 f"{self.stance_threshold} (the exact stance ratio relies on it)"
             )
-        if self.min_step_interval < 0.0:
-            raise ValueError(f"min_step_interval must be >= 0, got {self.min_step_interval}")
+        for name in ("min_step_interval", "min_swing_time"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number of seconds >= 0, got {value!r}")
         if self.n_stance_points < 2 or self.n_cycle_points < 2:
             raise ValueError("n_stance_points and n_cycle_points must be >= 2")
         if self.max_cycles < 1 or self.min_cycles < 1:
@@ -197,12 +208,17 @@ def _debounce(times: jax.Array, min_gap: jax.Array) -> jax.Array:
     return keep
 
 
-def _leg_cycles(c_bw: jax.Array, min_gap: jax.Array, start: jax.Array, config: MetricsConfig):
+def _leg_cycles(c_bw: jax.Array, min_gap: jax.Array, min_swing: jax.Array, start: jax.Array,
+                config: MetricsConfig):
     """Counted cycles of one leg from its normalized contact [T]; all times in samples."""
     up, down, pos = _crossings(c_bw, config.event_threshold)
     ups = _compact(pos, up, config.max_events)
     downs = _compact(pos, down, config.max_events)
-    keep = _debounce(ups, min_gap) & (ups >= start)
+    # The swing rule first: a drop-out is no heel strike, so it cannot restart the 300 ms rule either.
+    i = jnp.searchsorted(downs, ups, side="left", method="compare_all") - 1  # [E] x [E]
+    last_off = jnp.where(i >= 0, downs[jnp.maximum(i, 0)], -jnp.inf)
+    swung = ups - last_off >= min_swing
+    keep = _debounce(jnp.where(swung, ups, jnp.inf), min_gap) & (ups >= start)
     hs = _compact(ups, keep, config.max_cycles + 1)
     h0, h1 = hs[:-1], hs[1:]
     # Last toe-off before the next heel strike: bounces merged by the 300 ms rule stay in stance.
@@ -244,8 +260,10 @@ def _detect(trace: GaitTrace, config: MetricsConfig):
     trace, ok = _sanitize(trace)
     c_bw = trace.contact.T / trace.body_weight  # [2, T]
     min_gap = config.min_step_interval / trace.dt
+    min_swing = config.min_swing_time / trace.dt
     start = config.steady_state_start / trace.dt
-    cycles = jax.vmap(_leg_cycles, in_axes=(0, None, None, None))(c_bw, min_gap, start, config)
+    legs = jax.vmap(_leg_cycles, in_axes=(0, None, None, None, None))
+    cycles = legs(c_bw, min_gap, min_swing, start, config)
     return trace, cycles, ok
 
 

@@ -6,6 +6,7 @@ Subprocesses run with this checkout first on PYTHONPATH and a temporary folder a
 and leave behind is what a user would see.
 """
 
+import dataclasses
 import functools
 import json
 import os
@@ -67,6 +68,29 @@ def test_evaluate_steady_state_defaults_to_the_metrics_config(tmp_path, monkeypa
     code, text = _exit(ev.main, ["--policy", "zero", "--seconds", "1", "--output-dir", str(tmp_path)], capsys)
     assert code == 2 and "--steady-state 1.5: must be >= 0 and below --seconds 1.0" in text
     assert ev.main(["--policy", "zero", "--seconds", "2", "--output-dir", str(tmp_path)]) == 0
+
+
+def test_evaluate_min_swing_reaches_the_metrics_and_bad_values_are_refused(tmp_path, monkeypatch, capsys):
+    seen = []
+    timing = ev.EvalTiming(0.0, False, 1.0, 1.0, 1.0, 1, "cpu")
+
+    def fake_evaluate(*args, metrics_config, **kwargs):
+        seen.append(metrics_config)
+        return types.SimpleNamespace(timing=timing, conditions=())
+
+    monkeypatch.setattr(ev, "_sources", lambda args, parser: [("zero", "cfg", None, "zero")])
+    monkeypatch.setattr(ev, "GaitEnv", lambda cfg: object())
+    monkeypatch.setattr(ev, "POLICIES", {"zero": lambda env: None})
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    monkeypatch.setattr(ev, "write_results", lambda *a, **k: {})
+    base = ["--policy", "zero", "--seconds", "4", "--output-dir", str(tmp_path)]
+    assert ev.main(base) == 0 and ev.main([*base, "--min-swing", "0"]) == 0
+    assert [c.min_swing_time for c in seen] == [metrics.MetricsConfig().min_swing_time, 0.0]
+    assert seen[1] == dataclasses.replace(seen[0], min_swing_time=0.0)
+    for bad in ("-0.05", "nan", "0.3"):
+        code, text = _exit(ev.main, [*base, "--min-swing", bad], capsys)
+        assert code == 2 and f"--min-swing {float(bad)}: must be >= 0 and below 0.3 s" in text
+    assert len(seen) == 2
 
 
 @pytest.mark.parametrize(

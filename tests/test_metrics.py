@@ -222,6 +222,34 @@ def test_300ms_rule(gap, extra):
         np.testing.assert_allclose(ev.toe_off[0][i], h + left.stance[5], atol=1e-4)
 
 
+def test_contact_drop_out_within_stance_is_not_a_step():
+    # Every right stance (605 ms) loses contact for 30 ms from 330 ms after its heel strike, as simulated
+    # stance does when the foot unloads: the re-contact passes the 300 ms rule, the swing rule catches it.
+    left, right = walk()
+    clean = make_trace(left, right, 200)
+    t = np.arange(clean.contact.shape[0]) / 200.0
+    keep = np.ones_like(t)
+    for h in right.hs[:-1]:
+        keep *= np.clip((np.abs(t - (h + 0.345)) - 0.015) / 0.005, 0.0, 1.0)
+    dropped = clean.replace(contact=clean.contact.at[:, 1].multiply(jnp.asarray(keep, jnp.float32)))
+    kr = counted(right)
+    m_clean, m = metrics_fn(clean), metrics_fn(dropped)
+    np.testing.assert_array_equal(m.n_cycles, m_clean.n_cycles)
+    assert int(m.n_cycles[1]) == len(kr)
+    np.testing.assert_allclose(m.cycle_time[1], 1.1, atol=1e-5)
+    np.testing.assert_allclose(m.toe_off_pct, [60.0, 55.0], atol=1e-3)
+    for field in ("rom", "rom_si", "corr", "peak_force_mean", "stance_time"):
+        np.testing.assert_allclose(getattr(m, field), getattr(m_clean, field), atol=1e-4, err_msg=field)
+    # The paper's rule alone splits each right cycle at the re-contact.
+    paper = dataclasses.replace(CFG, min_swing_time=0.0)
+    m_paper = metrics_fn(dropped, config=paper)
+    assert int(m_paper.n_cycles[1]) >= 2 * len(kr) - 1
+    assert m_paper.cycle_time[1] < 0.6
+    # Without drop-outs the two rules agree: no swing is shorter than 0.1 s.
+    np.testing.assert_array_equal(metrics_fn(clean, config=paper).n_cycles, m_clean.n_cycles)
+    np.testing.assert_allclose(metrics_fn(clean, config=paper).toe_off_pct, m_clean.toe_off_pct, atol=1e-6)
+
+
 def test_steady_state_start_excludes_early_cycles():
     left, right = walk()
     # Transient first cycles (heel strike before 2.5 s): 70 % stance and 2000 N peaks. With the start at
@@ -314,3 +342,8 @@ def test_config_validation():
         gm.MetricsConfig(event_threshold=0.2, stance_threshold=0.1)
     with pytest.raises(ValueError, match="max_events"):
         gm.MetricsConfig(max_cycles=64, max_events=10)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="min_swing_time must be a finite number of seconds >= 0, got"):
+            gm.MetricsConfig(min_swing_time=bad)
+    with pytest.raises(ValueError, match="min_step_interval"):
+        gm.MetricsConfig(min_step_interval=float("inf"))
