@@ -215,8 +215,9 @@ def _leg_cycles(c_bw: jax.Array, min_gap: jax.Array, min_swing: jax.Array, start
     ups = _compact(pos, up, config.max_events)
     downs = _compact(pos, down, config.max_events)
     # The swing rule first: a drop-out is no heel strike, so it cannot restart the 300 ms rule either.
-    i = jnp.searchsorted(downs, ups, side="left", method="compare_all") - 1  # [E] x [E]
-    last_off = jnp.where(i >= 0, downs[jnp.maximum(i, 0)], -jnp.inf)
+    # Crossings alternate, so up k follows down k - 1, or down k where the trace starts in contact.
+    earlier = jnp.concatenate([jnp.full((1,), -jnp.inf, downs.dtype), downs[:-1]])
+    last_off = jnp.where(c_bw[0] > config.event_threshold, downs, earlier)
     swung = ups - last_off >= min_swing
     keep = _debounce(jnp.where(swung, ups, jnp.inf), min_gap) & (ups >= start)
     hs = _compact(ups, keep, config.max_cycles + 1)
