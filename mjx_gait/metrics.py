@@ -13,7 +13,7 @@ Definitions (paper) and the choices made where the paper is silent:
 - The swing rule (not in the paper): an upward crossing less than `min_swing_time` (0.1 s) after the
   leg's last downward crossing is a drop-out of contact inside stance, not a heel strike. Simulated
   stance can unload below 0.05 BW for a few samples; at 300+ ms after heel strike the 300 ms rule alone
-  counts that re-contact as a new step and halves the cycle. A real swing lasts about 0.4 s at 1.25 m/s.
+  counts that re-contact as a new step and splits the cycle. A real swing lasts about 0.4 s at 1.25 m/s.
   `min_swing_time=0` gives the paper's rule alone.
 - A gait cycle runs from an accepted heel strike to the next accepted heel strike of the same leg. Its
   toe-off is the *last* downward crossing before the next heel strike, so bounces ignored by the 300 ms
@@ -198,7 +198,8 @@ def _compact(values: jax.Array, mask: jax.Array, size: int) -> jax.Array:
 
 
 def _debounce(times: jax.Array, min_gap: jax.Array) -> jax.Array:
-    """Keep mask of sorted event times: each kept event is >= min_gap after the previous kept one."""
+    """Keep mask of event times, ascending apart from +inf (no event, never kept): each kept event is >=
+    min_gap after the previous kept one."""
 
     def step(last, t):
         keep = jnp.isfinite(t) & (t - last >= min_gap)

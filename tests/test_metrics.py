@@ -246,8 +246,9 @@ def test_contact_drop_out_within_stance_is_not_a_step():
     assert int(m_paper.n_cycles[1]) >= 2 * len(kr) - 1
     assert m_paper.cycle_time[1] < 0.6
     # Without drop-outs the two rules agree: no swing is shorter than 0.1 s.
-    np.testing.assert_array_equal(metrics_fn(clean, config=paper).n_cycles, m_clean.n_cycles)
-    np.testing.assert_allclose(metrics_fn(clean, config=paper).toe_off_pct, m_clean.toe_off_pct, atol=1e-6)
+    m_clean_paper = metrics_fn(clean, config=paper)
+    np.testing.assert_array_equal(m_clean_paper.n_cycles, m_clean.n_cycles)
+    np.testing.assert_allclose(m_clean_paper.toe_off_pct, m_clean.toe_off_pct, atol=1e-6)
 
 
 def test_steady_state_start_excludes_early_cycles():
