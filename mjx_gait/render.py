@@ -70,11 +70,50 @@ def render_frames(
     return frames
 
 
-def write_video(frames: np.ndarray, path, fps: float = 30.0) -> Path:
-    """Write frames `[F, H, W, 3]` as MP4 when imageio with ffmpeg is installed, else as a GIF (Pillow).
+MAX_BYTES = 5_000_000
+"""What a written video may weigh (5 MB: small enough to commit beside the results)."""
+
+
+def _write_gif(frames: np.ndarray, path: Path, fps: float) -> None:
+    from PIL import Image
+
+    # One palette for every frame: the scene's colours hardly change, and per-frame palettes flicker.
+    first = Image.fromarray(frames[0]).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+    images = [Image.fromarray(f).quantize(palette=first, dither=Image.Dither.NONE) for f in frames]
+    # GIF delays are whole centiseconds: round the frame times, not each delay, so the clip keeps real
+    # time (30 fps plays as 30, 40, 30 ms, ...).
+    ticks = np.round(np.arange(len(images) + 1) * 100.0 / fps).astype(int)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=(10 * np.diff(ticks)).tolist(),
+                   loop=0, optimize=True)
+
+
+def _fit_gif(frames: np.ndarray, path: Path, fps: float, max_bytes: int) -> Path:
+    """A GIF under `max_bytes`: full rate and size first, then every other frame, then half the size."""
+    tries = [(1, 1), (2, 1), (2, 2), (3, 2), (3, 3)]  # (frame stride, pixel stride)
+    for i, (every, shrink) in enumerate(tries):
+        _write_gif(frames[::every, ::shrink, ::shrink], path, fps / every)
+        size = path.stat().st_size
+        if size <= max_bytes:
+            if i:
+                log.info("GIF reduced to every %d. frame at 1/%d size to fit %d bytes: %d bytes, %s",
+                         every, shrink, max_bytes, size, path)
+            return path
+    log.warning("GIF is %d bytes even at every %d. frame and 1/%d size, over the %d-byte budget: %s",
+                size, every, shrink, max_bytes, path)
+    return path
+
+
+def write_video(frames: np.ndarray, path, fps: float = 30.0, max_bytes: int | None = MAX_BYTES) -> Path:
+    """Write frames `[F, H, W, 3]` as MP4 when imageio with ffmpeg is installed (`mjx_gait[video]`), else
+    as a GIF (Pillow) that drops frames and pixels until it is at most `max_bytes` (None: no budget).
     The suffix of `path` is replaced by the format actually written; returns the written path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    frames = np.asarray(frames, np.uint8)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
+        raise ValueError(f"frames must be [frames >= 1, height, width, 3] RGB, got {frames.shape}")
+    if max_bytes is not None and (isinstance(max_bytes, bool) or not max_bytes > 0):
+        raise ValueError(f"max_bytes must be a positive byte count or None (no budget), got {max_bytes!r}")
     try:
         import imageio.v2 as imageio
 
@@ -82,15 +121,16 @@ def write_video(frames: np.ndarray, path, fps: float = 30.0) -> Path:
         with imageio.get_writer(mp4, fps=fps, macro_block_size=1) as writer:
             for frame in frames:
                 writer.append_data(frame)
+        if max_bytes is not None and mp4.stat().st_size > max_bytes:
+            log.warning("MP4 is %d bytes, over the %d-byte budget: %s", mp4.stat().st_size, max_bytes, mp4)
         return mp4
     except Exception as err:  # noqa: BLE001 - no imageio, no ffmpeg plugin or binary: fall back to GIF
         log.info("MP4 unavailable (%s: %s); writing a GIF", type(err).__name__, err)
-    from PIL import Image
-
     gif = path.with_suffix(".gif")
-    images = [Image.fromarray(f) for f in frames]
-    images[0].save(gif, save_all=True, append_images=images[1:], duration=round(1000.0 / fps), loop=0)
-    return gif
+    if max_bytes is None:
+        _write_gif(frames, gif, fps)
+        return gif
+    return _fit_gif(frames, gif, fps, max_bytes)
 
 
 def _backends(backends: Sequence[str] | None) -> list[str]:
