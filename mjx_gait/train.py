@@ -442,6 +442,7 @@ def run_iterations(
     seconds in `update`, the stop reason or None)."""
     metrics: dict = {}
     train_s, stopped, slowest = 0.0, None, 0.0  # slowest: an iteration plus its save, for the budget
+    first = True
     with _StopRequests() as requests:
         try:
             while iteration < total:
@@ -459,11 +460,15 @@ def run_iterations(
                 record(state, iteration, metrics, elapsed)
                 _advance_bar(bar, bar_steps, last=iteration >= total)
                 stopped = _stop_reason(requests, max_minutes, started, max(slowest, elapsed))
+                save_s = 0.0
                 if iteration % checkpoint_every == 0 or iteration == total or stopped:
                     t_save = time.perf_counter()
                     save(state, iteration == total)
-                    elapsed += time.perf_counter() - t_save
-                slowest = max(slowest, elapsed)
+                    save_s = time.perf_counter() - t_save
+                # The first iteration compiles (100 s under warp): counting it would end a run minutes
+                # early. Its own check above still used it, as nothing else was known then.
+                slowest = max(slowest, save_s if first else elapsed + save_s)
+                first = False
                 if on_iteration is not None:
                     on_iteration(iteration, metrics)
                 if stopped:

@@ -300,3 +300,28 @@ def test_diverging_training_stops_and_keeps_the_last_good_checkpoint(toy_env, ca
     assert "last good checkpoint is" in err and "checkpoints/2" in err and "Traceback" not in err
     assert checkpoint.resolve_checkpoint(run_dir)[1] == 2
     assert [r["iteration"] for r in checkpoint.read_progress(run_dir)] == [1, 2]
+
+
+def test_time_budget_does_not_count_the_compiling_iteration(tmp_path):
+    """The first iteration's compile time must not set the margin the budget keeps for the next ones:
+    with a 1 s first iteration, 0.05 s later ones and a 3 s budget, the loop runs to within a few later
+    iterations of the budget (counting the compile, it would stop 1.5 s early)."""
+    import time
+
+    from tqdm import tqdm
+
+    calls = []
+
+    def update(state):
+        time.sleep(1.0 if not calls else 0.05)
+        calls.append(state)
+        return state + 1, {}
+
+    started = time.perf_counter()
+    state, iteration, _, _, stopped = train.run_iterations(
+        update, 0, iteration=0, total=10_000, checkpoint_every=10_000, started=started, max_minutes=3.0 / 60,
+        bar=tqdm(disable=True), bar_steps=1, host_metrics=dict, check=lambda s, m, i: None,
+        record=lambda s, i, m, e: None, save=lambda s, finished: None, on_iteration=None)
+    took = time.perf_counter() - started
+    assert stopped == "time budget" and state == iteration == len(calls)
+    assert 2.5 < took < 3.1, took  # counting the compile: 1.5 s
