@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import _common, native, physics, train
+from benchmarks import evaluate as bench_evaluate
 from mjx_gait import model as model_lib
 
 
@@ -73,3 +74,31 @@ def test_native_one_process_counts_steps(tmp_path):
     # 3 control steps x 40 substeps in one process.
     assert record["control_steps_per_process"] == [3]
     assert record["physics_steps_per_s"] == pytest.approx(max(record["round_physics_steps_per_s"]), abs=0.1)
+
+
+def test_evaluate_rows_count_envs_seeds_and_conditions():
+    import types
+
+    timing = types.SimpleNamespace(batch=4 * 3 * 32, compile_s=50.0, compile_cached=False, run_s=12.0,
+                                   env_seconds=4 * 3 * 32 * 20.0, env_seconds_per_s=4 * 3 * 32 * 20.0 / 12.0)
+    cfg = types.SimpleNamespace(ctrl_dt=1 / 30, impl="warp")
+    conds = [types.SimpleNamespace(fall_rate=f) for f in (0.0, 0.0, 1 / 96, 0.5)]
+    ev = types.SimpleNamespace(timing=timing, seconds=20.0, env_config=cfg, conditions=conds)
+    args = bench_evaluate.build_parser().parse_args(["--n-envs", "32", "--seeds", "3"])
+    row = bench_evaluate._row("alphas", "checkpoint", ev, args)
+    # 384 envs x 600 control steps in 12 s; 7,680 env-seconds in 12 s.
+    assert row["control_steps_per_s"] == pytest.approx(384 * 600 / 12.0)
+    assert row["env_seconds_per_s"] == pytest.approx(640.0)
+    assert row["conditions"] == 4 and row["batch_size"] == 384 and row["fall_rate"][2] == 0.0104
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--n-envs", "0"], "--n-envs must be a positive integer, got 0"),
+    (["--seeds", "-1"], "--seeds must be a positive integer, got -1"),
+    (["--seconds", "nan"], "--seconds must be a positive number of simulated seconds, got nan"),
+    (["--checkpoint", "/no/such/run"], "--checkpoint '/no/such/run' does not exist"),
+])
+def test_evaluate_benchmark_refuses_bad_input(argv, fragment, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench_evaluate.main(argv)
+    assert exc.value.code == 2 and fragment in capsys.readouterr().err
