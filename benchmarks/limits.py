@@ -1,0 +1,223 @@
+"""How a policy loads the leg joints' limits: is the knee held straight by muscles or by its end stop?
+
+    python -m benchmarks.limits --checkpoint results/baseline [--n-envs 4] [--seconds 8] [--out DIR]
+    python -m benchmarks.limits --variant benchmarks/sweeps/coact.json:lowact [--out DIR]
+
+`--checkpoint` rolls out a checkpoint's deterministic policy; `--variant FILE:NAME` the fresh networks a
+sweep variant's train command would start from, sampled as in training (impl="jax", from fresh resets,
+each env counted until its own episode ends, the first `--skip` seconds left out). At every visited
+state native MuJoCo recomputes the constraint forces (`mj_forward`), and for each of the 10 tracked leg
+joints the table gives how often its limit is active, the mean torque the limit applies, the mean
+muscle torque (`qfrc_actuator`), and the angle range; then each muscle's mean control. A joint whose
+limit is active nearly always while muscles push into it is locked on its end stop. `--out DIR` writes
+limits.json and limits.md there (limits_<variant>.* for a variant).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def limit_torques(m, d, dofs: Sequence[int], joints: Sequence[int]) -> np.ndarray:
+    """Per joint, the generalized force its own limit rows apply at `d` (after `mj_forward`): sum over
+    the active joint-limit rows of that joint of J[row, dof] * efc_force[row]. 0 where none is active."""
+    import mujoco
+
+    out = np.zeros(len(joints))
+    if d.nefc == 0:
+        return out
+    jac = np.zeros((d.nefc, m.nv))
+    if mujoco.mj_isSparse(m):
+        mujoco.mju_sparse2dense(jac, d.efc_J, d.efc_J_rownnz, d.efc_J_rowadr, d.efc_J_colind)
+    else:
+        jac[:] = d.efc_J.reshape(d.nefc, m.nv)
+    is_limit = d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT
+    for k, (joint, dof) in enumerate(zip(joints, dofs, strict=True)):
+        rows = np.flatnonzero(is_limit & (d.efc_id[: d.nefc] == joint))
+        out[k] = float(np.sum(jac[rows, dof] * d.efc_force[rows]))
+    return out
+
+
+def joint_loads(m, states: dict, joint_names: Sequence[str]) -> dict:
+    """Limit and muscle torques of `joint_names` over host states {qpos, qvel, act, ctrl} `[N, ...]`."""
+    import mujoco
+
+    d = mujoco.MjData(m)
+    joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in joint_names]
+    if min(joints) < 0:
+        missing = [n for n, j in zip(joint_names, joints, strict=True) if j < 0]
+        raise ValueError(f"joints not in the model: {missing}")
+    dofs = [int(m.jnt_dofadr[j]) for j in joints]
+    qadr = [int(m.jnt_qposadr[j]) for j in joints]
+    n = len(states["qpos"])
+    limit, muscle, angle = np.zeros((n, len(joints))), np.zeros((n, len(joints))), np.zeros((n, len(joints)))
+    for i in range(n):
+        for key in ("qpos", "qvel", "act", "ctrl"):
+            getattr(d, key)[:] = states[key][i]
+        mujoco.mj_forward(m, d)
+        limit[i] = limit_torques(m, d, dofs, joints)
+        muscle[i] = d.qfrc_actuator[dofs]
+        angle[i] = d.qpos[qadr]
+    out = {}
+    for k, name in enumerate(joint_names):
+        active = limit[:, k] != 0
+        out[name] = {
+            "range": [float(x) for x in m.jnt_range[joints[k]]],
+            "limit_active": float(active.mean()) if n else math.nan,
+            "limit_torque_mean": float(limit[:, k].mean()) if n else math.nan,
+            "muscle_torque_mean": float(muscle[:, k].mean()) if n else math.nan,
+            "angle_min": float(angle[:, k].min()) if n else math.nan,
+            "angle_max": float(angle[:, k].max()) if n else math.nan,
+        }
+    return out
+
+
+def _rollout(env, policy, n_envs: int, n_steps: int, seed: int, stochastic: bool) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    def one(key):
+        def step(state, i):
+            rng = jax.random.fold_in(key, i)
+            action = policy(state.obs, rng) if stochastic else policy(state.obs, None)
+            state = env.step(state, action)
+            d = state.pipeline_state
+            return state, {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done}
+
+        return jax.lax.scan(step, env.reset(key), jnp.arange(n_steps))[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_envs)
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(keys))
+
+
+def _policy(args):
+    """(env, policy(obs, rng), label, stochastic) for --checkpoint or --variant."""
+    import jax
+    import jax.numpy as jnp
+    from brax.training.acme import running_statistics
+
+    from mjx_gait import _cli, checkpoint, train
+    from mjx_gait import env as env_lib
+    from mjx_gait import ppo as ppo_lib
+
+    if args.checkpoint is not None:
+        net = checkpoint.restore_networks(args.checkpoint)
+        env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
+        loaded = checkpoint.policy_from_networks(net, env)
+        return env, lambda obs, rng: loaded.policy_fn(obs), str(args.checkpoint), False
+    path, _, name = args.variant.rpartition(":")
+    variants = json.loads(Path(path).read_text())
+    if name not in variants:
+        raise SystemExit(f"--variant: {path} has no variant {name!r}; it has {', '.join(variants)}")
+    argv = list(variants[name])
+    if "--init-checkpoint" in argv:
+        raise SystemExit(f"--variant {name!r} starts from a checkpoint: pass that checkpoint instead")
+    targs = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
+    run = train._make_run_config(targs, train._ppo_config(targs, steps=None), "baseline", 1.0, False, None)
+    env = env_lib.GaitEnv(dataclasses.replace(run.env, impl="jax"))
+    params = ppo_lib.make_networks(env, run.ppo).init(jax.random.PRNGKey(args.seed))
+    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+    normalizer = running_statistics.init_state({k: jnp.zeros(v.shape) for k, v in obs.items()})
+    fresh = ppo_lib.make_policy(env, run.ppo)
+    return env, lambda o, rng: fresh(params, normalizer, o, rng, deterministic=False), args.variant, True
+
+
+def markdown(result: dict) -> str:
+    lines = [
+        f"# Joint-limit loads of {result['source']}",
+        "",
+        f"{result['policy']}; {result['n_states']} states of {result['n_envs']} envs (impl=jax, the first "
+        f"{result['skip_s']:g} s of each episode left out, each env until its own episode ends). Torques in "
+        "N·m, positive toward the joint's positive angle (knee: extension; hip: flexion, adduction, internal "
+        "rotation; ankle: dorsiflexion).",
+        "",
+        "| joint | range (rad) | limit active | limit torque | muscle torque | angle (rad) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, j in result["joints"].items():
+        lines.append(
+            f"| {name} | [{j['range'][0]:+.2f}, {j['range'][1]:+.2f}] | {100 * j['limit_active']:.0f} % | "
+            f"{j['limit_torque_mean']:+.1f} | {j['muscle_torque_mean']:+.1f} | "
+            f"[{j['angle_min']:+.2f}, {j['angle_max']:+.2f}] |"
+        )
+    lines += ["", "| muscle | mean control |", "| --- | --- |"]
+    lines += [f"| {k} | {v:.2f} |" for k, v in result["muscle_ctrl_mean"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.limits", description=__doc__.splitlines()[0])
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", help="run directory or checkpoint (its deterministic policy)")
+    source.add_argument("--variant", help="FILE:NAME of a sweep file (the fresh networks, sampled)")
+    parser.add_argument("--n-envs", type=int, default=4)
+    parser.add_argument("--seconds", type=float, default=8.0, help="simulated seconds per env")
+    parser.add_argument("--skip", type=float, default=2.0, help="seconds of each episode left out")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None, help="folder for limits.json and limits.md")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.n_envs < 1:
+        parser.error(f"--n-envs must be a positive integer, got {args.n_envs}")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        parser.error(f"--seconds must be a positive number, got {args.seconds}")
+    if not (math.isfinite(args.skip) and 0 <= args.skip < args.seconds):
+        parser.error(f"--skip must be in [0, --seconds={args.seconds:g}) s, got {args.skip}")
+    if args.checkpoint is not None and not Path(args.checkpoint).exists():
+        parser.error(f"--checkpoint {args.checkpoint!r} does not exist")
+    if args.variant is not None and not Path(args.variant.rpartition(":")[0]).is_file():
+        parser.error(f"--variant must be FILE:NAME of an existing sweep file, got {args.variant!r}")
+
+    from mjx_gait import model as model_lib
+
+    env, policy, source, stochastic = _policy(args)
+    cfg = env.config
+    n_steps = max(1, round(args.seconds / cfg.ctrl_dt))
+    out = _rollout(env, policy, args.n_envs, n_steps, args.seed, stochastic)
+    # Each env until its own episode ends (the step that ends it included), after the skip.
+    ended_before = np.cumsum(out["done"], axis=1) - out["done"] > 0  # [B, T]
+    step_time = (np.arange(n_steps) + 1) * cfg.ctrl_dt
+    keep = ~ended_before & (step_time >= args.skip)[None, :]
+    states = {k: out[k][keep] for k in ("qpos", "qvel", "act", "ctrl")}
+    joints = joint_loads(env.mj_model, states, env.reference.joint_names)
+    import mujoco
+
+    muscles = list(model_lib.MUSCLES)
+    ids = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, name) for name in muscles]
+    ctrl = states["ctrl"][:, ids]
+    result = {
+        "source": source,
+        "policy": "fresh networks, sampled as in training" if stochastic else "deterministic policy",
+        "n_envs": args.n_envs,
+        "seconds": n_steps * cfg.ctrl_dt,
+        "skip_s": args.skip,
+        "n_states": int(keep.sum()),
+        "episode_ended": float(out["done"].any(1).mean()),
+        "joints": joints,
+        "muscle_ctrl_mean": {m: float(ctrl[:, i].mean()) if len(ctrl) else math.nan
+                             for i, m in enumerate(muscles)},
+    }
+    text = markdown(result)
+    print(text)
+    if args.out:
+        folder = Path(args.out)
+        folder.mkdir(parents=True, exist_ok=True)
+        stem = "limits" if args.checkpoint else "limits_" + args.variant.rpartition(":")[2]
+        (folder / f"{stem}.json").write_text(json.dumps(result, indent=1))
+        (folder / f"{stem}.md").write_text(text)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""benchmarks.limits: joint-limit torques read from MuJoCo's constraint rows (native, no JAX)."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from benchmarks import limits
+from mjx_gait import model as model_lib
+
+KNEES = ("knee_angle_r", "knee_angle_l")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return model_lib.build_model()
+
+
+def _state(m, knee_r):
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    d.qpos[2] += 1.0  # lifted: no foot contact, only limits and equalities act
+    d.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "knee_angle_r")]] = knee_r
+    return {"qpos": d.qpos[None].copy(), "qvel": np.zeros((1, m.nv)), "act": np.zeros((1, m.na)),
+            "ctrl": np.zeros((1, m.nu))}
+
+
+@pytest.mark.parametrize("jacobian", [mujoco.mjtJacobian.mjJAC_DENSE, mujoco.mjtJacobian.mjJAC_SPARSE])
+def test_a_knee_past_its_stop_is_pushed_back_and_one_inside_is_not(jacobian):
+    m = model_lib.build_model()
+    m.opt.jacobian = jacobian
+    inside = limits.joint_loads(m, _state(m, -1.0), KNEES)["knee_angle_r"]
+    past = limits.joint_loads(m, _state(m, 0.05), KNEES)["knee_angle_r"]
+    assert inside["limit_active"] == 0.0 and inside["limit_torque_mean"] == 0.0
+    assert past["limit_active"] == 1.0 and past["limit_torque_mean"] < -1.0  # toward flexion
+    assert past["angle_min"] == pytest.approx(0.05)
+
+
+def test_limit_rows_and_the_rest_add_up_to_mujocos_constraint_force(model):
+    d = mujoco.MjData(model)
+    state = _state(model, 0.05)
+    for key in ("qpos", "qvel", "act", "ctrl"):
+        getattr(d, key)[:] = state[key][0]
+    mujoco.mj_forward(model, d)
+    jac = np.zeros((d.nefc, model.nv))
+    if mujoco.mj_isSparse(model):
+        mujoco.mju_sparse2dense(jac, d.efc_J, d.efc_J_rownnz, d.efc_J_rowadr, d.efc_J_colind)
+    else:
+        jac[:] = d.efc_J.reshape(d.nefc, model.nv)
+    joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "knee_angle_r")
+    dof = model.jnt_dofadr[joint]
+    own = limits.limit_torques(model, d, [dof], [joint])[0]
+    is_own = (d.efc_type == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT) & (d.efc_id == joint)
+    rest = float(jac[~is_own, dof] @ d.efc_force[~is_own])
+    assert own != 0.0
+    np.testing.assert_allclose(own + rest, d.qfrc_constraint[dof], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--checkpoint", "/no/such/run"], "--checkpoint '/no/such/run' does not exist"),
+    (["--variant", "nofile.json:x"], "--variant must be FILE:NAME of an existing sweep file, got 'nofile"),
+    (["--variant", "benchmarks/sweeps/coact.json:lowact", "--n-envs", "0"], "--n-envs must be a positive"),
+    (["--variant", "benchmarks/sweeps/coact.json:lowact", "--seconds", "2", "--skip", "2"],
+     "--skip must be in [0, --seconds=2) s, got 2.0"),
+])
+def test_bad_arguments_exit_2_naming_the_value(argv, fragment, capsys, monkeypatch):
+    monkeypatch.chdir(limits.Path(limits.__file__).resolve().parent.parent)
+    with pytest.raises(SystemExit) as exc:
+        limits.main(argv)
+    assert exc.value.code == 2 and fragment in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, fragment", [
+    ("nosuch", "has no variant 'nosuch'; it has anyadapt, fresh, lowact"),
+    ("anyadapt", "starts from a checkpoint: pass that checkpoint instead"),
+])
+def test_a_variant_must_exist_and_start_fresh(name, fragment, monkeypatch):
+    monkeypatch.chdir(limits.Path(limits.__file__).resolve().parent.parent)
+    with pytest.raises(SystemExit, match=fragment):
+        limits.main(["--variant", f"benchmarks/sweeps/coact.json:{name}"])
+
+
+def test_uniform_activation_extends_the_knee_in_proportion(model):
+    """Why a fresh policy locks its knees: action 0 is 50 % activation of every muscle, and the same
+    activation everywhere nets a knee extension torque over the reference's poses (vasti win), about
+    linear in the level: +161-165 N·m at 0.5, +18 N·m at 0.05 (README, results/NOTES.md)."""
+    from mjx_gait import reference as ref_lib
+
+    table = ref_lib.make_reference_table(model, ref_lib.load_reference(), num_phases=100)
+    d = mujoco.MjData(model)
+    muscles = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in model_lib.MUSCLES]
+    knees = [model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in KNEES]
+    means = {}
+    for level in (0.05, 0.5):
+        torques = []
+        for phase in np.linspace(0, 1, 20, endpoint=False):
+            d.qpos[:], d.qvel[:] = np.asarray(table.qpos_at(phase)), 0.0
+            d.act[:] = 0.0
+            d.act[model.actuator_actadr[muscles]] = level
+            d.ctrl[:] = 0.0
+            d.ctrl[muscles] = level
+            mujoco.mj_forward(model, d)
+            torques.append(d.qfrc_actuator[knees])
+        means[level] = np.mean(torques, axis=0)
+    assert np.all(means[0.5] > 150.0) and np.all(means[0.05] > 10.0)
+    np.testing.assert_allclose(means[0.5] / means[0.05], 10.0, rtol=0.15)
