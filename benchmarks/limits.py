@@ -5,7 +5,8 @@
 
 `--checkpoint` rolls out a checkpoint's deterministic policy; `--variant FILE:NAME` the fresh networks a
 sweep variant's train command would start from, sampled as in training (impl="jax", from fresh resets,
-each env counted until its own episode ends, the first `--skip` seconds left out). At every visited
+each env counted until its own episode ends, a curriculum checkpoint under the tolerance it last trained
+with, the first `--skip` seconds left out; the rollout is `benchmarks.termination`'s). At every visited
 state native MuJoCo recomputes the constraint forces (`mj_forward`), and for each of the 10 tracked leg
 joints the table gives how often its limit is active, the mean torque the limit applies, the mean
 muscle torque (`qfrc_actuator`), and the angle range; then each muscle's mean control. A joint whose
@@ -79,26 +80,8 @@ def joint_loads(m, states: dict, joint_names: Sequence[str]) -> dict:
     return out
 
 
-def _rollout(env, policy, n_envs: int, n_steps: int, seed: int, stochastic: bool) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    def one(key):
-        def step(state, i):
-            rng = jax.random.fold_in(key, i)
-            action = policy(state.obs, rng) if stochastic else policy(state.obs, None)
-            state = env.step(state, action)
-            d = state.pipeline_state
-            return state, {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done}
-
-        return jax.lax.scan(step, env.reset(key), jnp.arange(n_steps))[1]
-
-    keys = jax.random.split(jax.random.PRNGKey(seed), n_envs)
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(keys))
-
-
-def _policy(args):
-    """(env, policy(obs, rng), label, stochastic) for --checkpoint or --variant."""
+def _source(args):
+    """(env, policy, params, normalizer, schedule, stochastic) for --checkpoint or --variant."""
     import jax
     import jax.numpy as jnp
     from brax.training.acme import running_statistics
@@ -110,8 +93,8 @@ def _policy(args):
     if args.checkpoint is not None:
         net = checkpoint.restore_networks(args.checkpoint)
         env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
-        loaded = checkpoint.policy_from_networks(net, env)
-        return env, lambda obs, rng: loaded.policy_fn(obs), str(args.checkpoint), False
+        policy = ppo_lib.make_policy(env, net.run_config.ppo)
+        return env, policy, net.params, net.normalizer, net.metadata.get("schedule"), False
     path, _, name = args.variant.rpartition(":")
     variants = json.loads(Path(path).read_text())
     if name not in variants:
@@ -125,8 +108,7 @@ def _policy(args):
     params = ppo_lib.make_networks(env, run.ppo).init(jax.random.PRNGKey(args.seed))
     obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
     normalizer = running_statistics.init_state({k: jnp.zeros(v.shape) for k, v in obs.items()})
-    fresh = ppo_lib.make_policy(env, run.ppo)
-    return env, lambda o, rng: fresh(params, normalizer, o, rng, deterministic=False), args.variant, True
+    return env, ppo_lib.make_policy(env, run.ppo), params, normalizer, None, True
 
 
 def markdown(result: dict) -> str:
@@ -179,31 +161,36 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if args.variant is not None and not Path(args.variant.rpartition(":")[0]).is_file():
         parser.error(f"--variant must be FILE:NAME of an existing sweep file, got {args.variant!r}")
 
-    from mjx_gait import model as model_lib
-
-    env, policy, source, stochastic = _policy(args)
-    cfg = env.config
-    n_steps = max(1, round(args.seconds / cfg.ctrl_dt))
-    out = _rollout(env, policy, args.n_envs, n_steps, args.seed, stochastic)
-    # Each env until its own episode ends (the step that ends it included), after the skip.
-    ended_before = np.cumsum(out["done"], axis=1) - out["done"] > 0  # [B, T]
-    step_time = (np.arange(n_steps) + 1) * cfg.ctrl_dt
-    keep = ~ended_before & (step_time >= args.skip)[None, :]
-    states = {k: out[k][keep] for k in ("qpos", "qvel", "act", "ctrl")}
-    joints = joint_loads(env.mj_model, states, env.reference.joint_names)
     import mujoco
 
+    from benchmarks import termination
+    from mjx_gait import model as model_lib
+
+    env, policy, params, normalizer, schedule, stochastic = _source(args)
+    cfg = env.config
+    n_steps = max(1, round(args.seconds / cfg.ctrl_dt))
+
+    def record(state):
+        d = state.pipeline_state
+        return {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done}
+
+    out, alive = termination.policy_rollout(env, policy, params, normalizer, args.n_envs, n_steps, args.seed,
+                                            stochastic, record, schedule)
+    step_time = (np.arange(n_steps) + 1) * cfg.ctrl_dt
+    keep = alive & (step_time >= args.skip)[:, None]  # [T, B]
+    states = {k: out[k][keep] for k in ("qpos", "qvel", "act", "ctrl")}
+    joints = joint_loads(env.mj_model, states, env.reference.joint_names)
     muscles = list(model_lib.MUSCLES)
     ids = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, name) for name in muscles]
     ctrl = states["ctrl"][:, ids]
     result = {
-        "source": source,
+        "source": args.checkpoint or args.variant,
         "policy": "fresh networks, sampled as in training" if stochastic else "deterministic policy",
         "n_envs": args.n_envs,
         "seconds": n_steps * cfg.ctrl_dt,
         "skip_s": args.skip,
         "n_states": int(keep.sum()),
-        "episode_ended": float(out["done"].any(1).mean()),
+        "episode_ended": float(out["done"].any(0).mean()),
         "joints": joints,
         "muscle_ctrl_mean": {m: float(ctrl[:, i].mean()) if len(ctrl) else math.nan
                              for i, m in enumerate(muscles)},

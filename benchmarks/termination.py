@@ -54,6 +54,37 @@ def culprits(errors: np.ndarray, alive: np.ndarray, tolerance: float, names) -> 
             for b, n in enumerate(ended)]
 
 
+def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, seed: int, stochastic: bool,
+                   record, schedule=None):
+    """`n_steps` control steps of `n_envs` envs from fresh resets under the env's own rules (no reset
+    after an episode ends), actions from `policy` (`ppo.make_policy`) deterministic or sampled as in
+    training; a curriculum's `schedule` (checkpoint metadata) sets the tolerance where training left it.
+    Returns (host `record(batched state)` after each step, stacked [T, ...], `alive` [T, B]: whether that
+    step still belongs to the env's own episode, the step that ends it included)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_gait import ppo
+
+    def step(carry, key):
+        state, alive = carry
+        action = policy(params, normalizer, state.obs, key, deterministic=not stochastic)
+        state = jax.vmap(env.step)(state, action)
+        return (state, alive * (1.0 - state.done)), (record(state), alive)
+
+    @jax.jit
+    def run(key):
+        key_reset, key_noise = jax.random.split(key)
+        with env.sized_for(n_envs):
+            state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
+        state = ppo.with_schedule(state, schedule or {})
+        _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), jax.random.split(key_noise, n_steps))
+        return out
+
+    recorded, alive = jax.device_get(run(jax.random.PRNGKey(seed)))
+    return jax.tree.map(np.asarray, recorded), np.asarray(alive) > 0.5
+
+
 def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed: int = 0,
                    impl: str = "jax", stochastic: bool = False) -> dict:
     """The checkpoint's rollout, deterministic or (`stochastic`) with the actors' own action noise, as in
@@ -75,25 +106,12 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
         # Only the reported own rule: the env reads its tolerance from the state's info (set below).
         config = dataclasses.replace(config, max_joint_error=float(schedule["max_joint_error"]))
 
-    def step(carry, key):
-        state, alive = carry
-        action = policy(net.params, net.normalizer, state.obs, key, deterministic=not stochastic)
-        state = jax.vmap(env.step)(state, action)
-        errors = jnp.abs(jax.vmap(env.joint_errors)(state.pipeline_state))
-        return (state, alive * (1.0 - state.done)), (errors, alive, state.metrics["joint_error"])
+    def record(state):
+        return jnp.abs(jax.vmap(env.joint_errors)(state.pipeline_state)), state.metrics["joint_error"]
 
-    @jax.jit
-    def run(key):
-        key_reset, key_noise = jax.random.split(key)
-        with env.sized_for(n_envs):
-            state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
-        # A curriculum's tolerance where training left it, not where a fresh env starts.
-        state = ppo.with_schedule(state, schedule)
-        _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), jax.random.split(key_noise, n_steps))
-        return out
-
-    errors, alive, own = jax.device_get(run(jax.random.PRNGKey(seed)))
-    return {"errors": np.asarray(errors), "alive": np.asarray(alive) > 0.5, "joint_error": np.asarray(own),
+    (errors, own), alive = policy_rollout(env, policy, net.params, net.normalizer, n_envs, n_steps, seed,
+                                          stochastic, record, schedule)
+    return {"errors": errors, "alive": alive, "joint_error": own,
             "names": tuple(env.reference.joint_names), "config": config}
 
 
