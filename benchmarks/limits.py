@@ -2,6 +2,7 @@
 
     python -m benchmarks.limits --checkpoint results/baseline [--n-envs 4] [--seconds 8] [--out DIR]
     python -m benchmarks.limits --variant benchmarks/sweeps/coact.json:lowact [--out DIR]
+    python -m benchmarks.limits --checkpoint results/baseline --shift -0.25   # less co-activation
 
 `--checkpoint` rolls out a checkpoint's deterministic policy; `--variant FILE:NAME` the fresh networks a
 sweep variant's train command would start from, sampled as in training (impl="jax", from fresh resets,
@@ -11,7 +12,9 @@ state native MuJoCo recomputes the constraint forces (`mj_forward`), and for eac
 joints the table gives how often its limit is active, the mean torque the limit applies, the mean
 muscle torque (`qfrc_actuator`), and the angle range; then each muscle's mean control. A joint whose
 limit is active nearly always while muscles push into it is locked on its end stop. `--out DIR` writes
-limits.json and limits.md there (limits_<variant>.* for a variant).
+limits.json and limits.md there (limits_<variant>.* for a variant; a `_shift<value>` suffix with --shift).
+`--shift D` adds D to the human actor's output bias before the tanh (every muscle's mean action at
+once): does the checkpoint's balance survive less co-activation? The mean episode length tells.
 """
 
 from __future__ import annotations
@@ -24,6 +27,19 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+
+def shift_head(params: dict, delta: float, agent: str = "human") -> dict:
+    """`params` with `delta` added to `agent`'s action-head bias (the pre-tanh mean of every action)."""
+    import jax
+
+    from mjx_gait import networks
+
+    params = jax.tree.map(lambda x: x, params)  # a copy: the caller's tree stays as it was
+    mlp = params[agent]["params"]["mlp"]
+    last = networks.output_layer(mlp)
+    mlp[last] = {**mlp[last], "bias": mlp[last]["bias"] + delta}
+    return params
 
 
 def limit_torques(m, d, dofs: Sequence[int], joints: Sequence[int]) -> np.ndarray:
@@ -94,7 +110,8 @@ def _source(args):
         net = checkpoint.restore_networks(args.checkpoint)
         env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
         policy = ppo_lib.make_policy(env, net.run_config.ppo)
-        return env, policy, net.params, net.normalizer, net.metadata.get("schedule"), False
+        params = shift_head(net.params, args.shift) if args.shift else net.params
+        return env, policy, params, net.normalizer, net.metadata.get("schedule"), False
     path, _, name = args.variant.rpartition(":")
     variants = json.loads(Path(path).read_text())
     if name not in variants:
@@ -116,7 +133,8 @@ def markdown(result: dict) -> str:
         f"# Joint-limit loads of {result['source']}",
         "",
         f"{result['policy']}; {result['n_states']} states of {result['n_envs']} envs (impl=jax, the first "
-        f"{result['skip_s']:g} s of each episode left out, each env until its own episode ends). Torques in "
+        f"{result['skip_s']:g} s of each episode left out, each env until its own episode ends; "
+        f"{_shift_text(result)}mean episode {result['episode_length_mean']:.1f} control steps). Torques in "
         "N·m, positive toward the joint's positive angle (knee: extension; hip: flexion, adduction, internal "
         "rotation; ankle: dorsiflexion).",
         "",
@@ -134,6 +152,11 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _shift_text(result: dict) -> str:
+    shift = result.get("shift", 0.0)
+    return f"human action-head bias shifted by {shift:+g}, " if shift else ""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.limits", description=__doc__.splitlines()[0])
     source = parser.add_mutually_exclusive_group(required=True)
@@ -143,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seconds", type=float, default=8.0, help="simulated seconds per env")
     parser.add_argument("--skip", type=float, default=2.0, help="seconds of each episode left out")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--shift", type=float, default=0.0,
+                        help="with --checkpoint: added to the human actor's output bias (pre-tanh)")
     parser.add_argument("--out", default=None, help="folder for limits.json and limits.md")
     return parser
 
@@ -160,6 +185,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
         parser.error(f"--checkpoint {args.checkpoint!r} does not exist")
     if args.variant is not None and not Path(args.variant.rpartition(":")[0]).is_file():
         parser.error(f"--variant must be FILE:NAME of an existing sweep file, got {args.variant!r}")
+    if not math.isfinite(args.shift):
+        parser.error(f"--shift must be a finite number, got {args.shift}")
+    if args.shift and args.checkpoint is None:
+        parser.error(f"--shift {args.shift:g} needs --checkpoint: a variant sets its start with "
+                     "network.initial_mean")
 
     import mujoco
 
@@ -191,6 +221,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "skip_s": args.skip,
         "n_states": int(keep.sum()),
         "episode_ended": float(out["done"].any(0).mean()),
+        "episode_length_mean": float(alive.sum(0).mean()),
+        "shift": args.shift,
         "joints": joints,
         "muscle_ctrl_mean": {m: float(ctrl[:, i].mean()) if len(ctrl) else math.nan
                              for i, m in enumerate(muscles)},
@@ -201,6 +233,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         folder = Path(args.out)
         folder.mkdir(parents=True, exist_ok=True)
         stem = "limits" if args.checkpoint else "limits_" + args.variant.rpartition(":")[2]
+        stem += f"_shift{args.shift:+g}" if args.shift else ""
         (folder / f"{stem}.json").write_text(json.dumps(result, indent=1))
         (folder / f"{stem}.md").write_text(text)
     return result

@@ -189,6 +189,11 @@ class PPONetworks:
         return params
 
 
+def output_layer(mlp: Mapping) -> str:
+    """The name of an `MLP`'s last Dense in its params ('hidden_<n>' with the largest n)."""
+    return max(mlp, key=lambda name: int(name.rsplit("_", 1)[1]))
+
+
 def _make_network(module: linen.Module, obs_size: int, head_bias: float = 0.0) -> Network:
     dummy_obs = jnp.zeros((1, obs_size))
 
@@ -196,7 +201,7 @@ def _make_network(module: linen.Module, obs_size: int, head_bias: float = 0.0) -
         params = module.init(rng, dummy_obs)
         if head_bias:  # the last Dense of the MLP: same tree as at bias 0, so checkpoints and transfers match
             mlp = params["params"]["mlp"]
-            last = max(mlp, key=lambda name: int(name.rsplit("_", 1)[1]))
+            last = output_layer(mlp)
             mlp[last]["bias"] = jnp.full_like(mlp[last]["bias"], head_bias)
         return params
 

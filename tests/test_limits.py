@@ -61,6 +61,9 @@ def test_limit_rows_and_the_rest_add_up_to_mujocos_constraint_force(model):
     (["--variant", "benchmarks/sweeps/coact.json:lowact", "--n-envs", "0"], "--n-envs must be a positive"),
     (["--variant", "benchmarks/sweeps/coact.json:lowact", "--seconds", "2", "--skip", "2"],
      "--skip must be in [0, --seconds=2) s, got 2.0"),
+    (["--checkpoint", "results/baseline", "--shift", "nan"], "--shift must be a finite number, got nan"),
+    (["--variant", "benchmarks/sweeps/coact.json:lowact", "--shift", "-0.2"],
+     "--shift -0.2 needs --checkpoint"),
 ])
 def test_bad_arguments_exit_2_naming_the_value(argv, fragment, capsys, monkeypatch):
     monkeypatch.chdir(limits.Path(limits.__file__).resolve().parent.parent)
@@ -103,3 +106,21 @@ def test_uniform_activation_extends_the_knee_in_proportion(model):
         means[level] = np.mean(torques, axis=0)
     assert np.all(means[0.5] > 150.0) and np.all(means[0.05] > 10.0)
     np.testing.assert_allclose(means[0.5] / means[0.05], 10.0, rtol=0.15)
+
+
+def test_a_head_shift_moves_every_mean_action_through_the_tanh_and_leaves_the_input_alone():
+    import jax
+
+    from mjx_gait import networks
+
+    # 11 Dense layers: the head is hidden_10, which sorts before hidden_2 as text.
+    nets = networks.make_ppo_networks(5, 3, {"human": 4}, {"human": (8,) * 10}, (8,),
+                                      initial_mean={"human": 0.3})
+    params = {"human": nets.actors["human"].init(jax.random.PRNGKey(0))}
+    obs = jax.random.normal(jax.random.PRNGKey(1), (6, 5))
+    before, _ = nets.actors["human"].apply(params["human"], obs)
+    shifted = limits.shift_head(params, -0.5)
+    after, _ = nets.actors["human"].apply(shifted["human"], obs)
+    np.testing.assert_allclose(after, np.tanh(np.arctanh(before) - 0.5), rtol=1e-5, atol=1e-6)
+    again, _ = nets.actors["human"].apply(params["human"], obs)
+    np.testing.assert_array_equal(again, before)  # the caller's params are untouched
