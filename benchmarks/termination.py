@@ -66,22 +66,25 @@ def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, s
 
     from mjx_gait import ppo
 
-    def step(carry, key):
+    # `stochastic` is traced, not baked in: both modes are one program, compiled once (CPU: ~1 min).
+    def step(carry, key, stochastic):
         state, alive = carry
-        action = policy(params, normalizer, state.obs, key, deterministic=not stochastic)
-        state = jax.vmap(env.step)(state, action)
+        mean = policy(params, normalizer, state.obs)
+        sampled = policy(params, normalizer, state.obs, key, deterministic=False)
+        state = jax.vmap(env.step)(state, jnp.where(stochastic, sampled, mean))
         return (state, alive * (1.0 - state.done)), (record(state), alive)
 
     @jax.jit
-    def run(key):
+    def run(key, stochastic):
         key_reset, key_noise = jax.random.split(key)
         with env.sized_for(n_envs):
             state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
         state = ppo.with_schedule(state, schedule or {})
-        _, out = jax.lax.scan(step, (state, jnp.ones(n_envs)), jax.random.split(key_noise, n_steps))
+        _, out = jax.lax.scan(lambda c, k: step(c, k, stochastic), (state, jnp.ones(n_envs)),
+                              jax.random.split(key_noise, n_steps))
         return out
 
-    recorded, alive = jax.device_get(run(jax.random.PRNGKey(seed)))
+    recorded, alive = jax.device_get(run(jax.random.PRNGKey(seed), jnp.asarray(bool(stochastic))))
     return jax.tree.map(np.asarray, recorded), np.asarray(alive) > 0.5
 
 

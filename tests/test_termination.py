@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -37,16 +38,22 @@ def test_bad_tolerances_are_named():
         termination.main(["--checkpoint", str(BASELINE), "--rms", "0.5,0"])
 
 
+def _rollout_errors(**kwargs):
+    # Both modes are one program (the mode is traced); from empty tracing caches both lower to the same
+    # text, so the second finds the first's executable in the persistent compilation cache (~1 min on CPU).
+    jax.clear_caches()
+    return termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1, **kwargs)
+
+
 @pytest.fixture(scope="module")
 def deterministic():
-    return termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1)
+    return _rollout_errors()
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
 @pytest.mark.parametrize("stochastic", [False, True])
 def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
-    out = termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1, stochastic=True) if stochastic \
-        else deterministic
+    out = _rollout_errors(stochastic=True) if stochastic else deterministic
     errors, alive = out["errors"], out["alive"]
     assert errors.shape == (3, 2, 10) and alive[0].all()
     assert out["config"].termination == "rms"  # the baseline's own rule: its metric is their RMS
