@@ -51,6 +51,7 @@ PANELS = (
     ("env/forward_speed", "pelvis forward speed (m/s; target 1.25)"),
     ("env/joint_error", "leg-joint error (rad)"),
     ("env/pelvis_lag", "pelvis lag behind 1.25 m/s (m)"),
+    ("env/knee_stop", "knees on their extension stop (share)"),
     ("schedule/max_joint_error", "termination tolerance (rad; curricula only)"),
     ("steps_per_s", "env steps/s"),
 )

@@ -260,6 +260,10 @@ class GaitEnv(Env):
         self._ref_dadr = np.array([m.jnt_dofadr[jid(n)] for n in ref.joint_names])
         self._metric_dadr = np.array([m.jnt_dofadr[jid(n)] for n in model_lib.METRIC_JOINTS])
         self._metric_qadr = np.array([m.jnt_qposadr[jid(n)] for n in model_lib.METRIC_JOINTS])
+        knees = [jid(f"knee_angle_{side}") for side in "rl"]
+        self._knee_qadr = np.array([m.jnt_qposadr[j] for j in knees])
+        # MuJoCo activates a joint limit once the distance to it is below the joint's margin.
+        self._knee_stop = np.array([m.jnt_range[j, 1] - m.jnt_margin[j] for j in knees], np.float32)
         self._rho = float(ref.speed_scale(config.target_speed))
         self._period = float(ref.period)
         self._table = reference_lib.make_reference_table(m, ref, num_phases=200)
@@ -341,7 +345,8 @@ class GaitEnv(Env):
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
-        metrics.update({"joint_error": zero, "pelvis_lag": zero, "exo_torque": zero, "reward": zero})
+        metrics.update({"joint_error": zero, "pelvis_lag": zero, "knee_stop": zero, "exo_torque": zero,
+                        "reward": zero})
         # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
         info = {"start_time": data.time}
         # Kept through auto-reset like start_time; PPO sets them before or after each rollout.
@@ -512,6 +517,11 @@ class GaitEnv(Env):
         phase = self.phase(data) if phase is None else phase
         return data.qpos[self._ref_qadr] - self.reference.qpos(phase)
 
+    def knee_stop(self, data) -> jax.Array:
+        """Share of the two knees whose extension limit (0 rad) is active: a policy that walks on locked
+        knees reads 1 (`benchmarks.limits` measures the forces; this is the cheap per-step flag)."""
+        return jnp.mean((data.qpos[self._knee_qadr] > self._knee_stop).astype(jnp.float32))
+
     def reward_terms(self, data, prev_act) -> tuple[dict[str, jax.Array], jax.Array]:
         """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the leg-joint error
         that termination reads (`EnvConfig.termination`: RMS or largest)."""
@@ -557,6 +567,7 @@ class GaitEnv(Env):
             forward_speed=data.qvel[0],
             joint_error=joint_err,
             pelvis_lag=lag.astype(jnp.float32),
+            knee_stop=self.knee_stop(data),
             exo_torque=self._exo_torque(data),
             reward=reward.astype(jnp.float32),  # brax's training loop expects the total here
         )

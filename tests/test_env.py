@@ -301,3 +301,20 @@ def test_resolve_impl():
     assert env_lib.resolve_impl("warp") == "warp"
     with pytest.raises(ValueError, match=r"impl must be one of \('jax', 'warp'\) or 'auto', got 'cuda'"):
         env_lib.resolve_impl("cuda")
+
+
+@pytest.mark.parametrize("knees", [(0.03, -0.3), (-0.02, 0.004), (0.05, 0.01), (-1.0, -0.5), (0.0, 0.0)])
+def test_knee_stop_flags_what_native_mujoco_activates(exo_env, knees):
+    import mujoco
+
+    m = exo_env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    for side, q in zip("rl", knees, strict=True):
+        d.joint(f"knee_angle_{side}").qpos = q
+    mujoco.mj_forward(m, d)
+    knee_ids = {m.joint(f"knee_angle_{side}").id for side in "rl"}
+    rows = (d.efc_type == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT) & np.isin(d.efc_id, list(knee_ids))
+    native = rows.sum() / 2  # share of the two knees
+    assert native == sum(q > 0 for q in knees) / 2  # the extension stop is at 0 rad, margin 0
+    assert float(exo_env.knee_stop(mjx.put_data(m, d))) == native
