@@ -98,10 +98,10 @@ def test_human_and_exo_learn_on_the_gait_env(gait_run):
     assert _mean(rows, "value/explained_variance", late) > 0.2
     assert rows[-1]["action_std/exo"] < 0.85
     assert _mean(rows, "action_std/human", late) < _mean(rows, "action_std/human", early)
-    # Both agents trained on one advantage; every reward term and the exo torque are logged.
+    # Both agents trained on one advantage; every reward term, the exo torque and the knee stop are logged.
     assert {"loss/policy/human", "loss/policy/exo", "approx_kl/exo", "env/exo_torque"} <= set(rows[0])
-    terms = {"env/reward/qpos", "env/reward/qvel", "env/reward/ee", "env/reward/delta_a", "env/knee_stop"}
-    assert terms <= set(rows[0])
+    logged = {"env/reward/qpos", "env/reward/qvel", "env/reward/ee", "env/reward/delta_a", "env/knee_stop"}
+    assert logged <= set(rows[0])
     assert all(0 <= row["env/knee_stop"] <= 1 for row in rows)
     assert all(row["env/nan"] == 0 for row in rows)
     assert all(-100 < row["env/exo_torque"] < 0 for row in rows)  # plantarflexion only, N·m
