@@ -138,6 +138,7 @@ class Checkpointer:
                 "iteration": step,
                 "saved_at": _now(),
                 "env_state": env_state,
+                "learning_rate": float(state.learning_rate),
                 "checksums": {name: checksum(tree) for name, tree in trees.items()},
             }
         )
@@ -166,6 +167,11 @@ class Checkpointer:
         verify_checksums(restored, metadata, where)
         env_state = _unpack(restored["env_state"], template.env_state) if full else None
         loop = restored["loop"]
+        learning_rate = metadata.get("learning_rate")
+        if learning_rate is None:  # saved before the KL-adapted rate was: the run's configured rate
+            learning_rate = read_json_item(self.directory, step, "config").get("ppo", {}).get("learning_rate")
+        if learning_rate is None:
+            raise CheckpointError(f"{where}: no learning rate in its metadata or its config's ppo section")
         return ppo.TrainState(
             params=restored["params"],
             opt_state=restored["opt_state"],
@@ -174,6 +180,7 @@ class Checkpointer:
             rng=loop["rng"],
             iteration=loop["iteration"],
             env_steps=loop["env_steps"],
+            learning_rate=jnp.asarray(learning_rate, jnp.float32),
         )
 
     def read_json(self, item: str, step: int | None = None) -> dict:

@@ -94,7 +94,8 @@ def _positive_int(n_devices) -> int:
 def _state_specs() -> ppo.TrainState:
     """PartitionSpecs, as a TrainState prefix: env state split on the env axis, the rest replicated."""
     return ppo.TrainState(
-        params=P(), opt_state=P(), normalizer=P(), env_state=P(AXIS), rng=P(), iteration=P(), env_steps=P()
+        params=P(), opt_state=P(), normalizer=P(), env_state=P(AXIS), rng=P(), iteration=P(), env_steps=P(),
+        learning_rate=P(),
     )
 
 

@@ -71,6 +71,14 @@ class PPOConfig:
     """Adam step size (paper: 5e-5)."""
     anneal_learning_rate: bool = False
     """Decay the learning rate linearly to 0 over `num_iterations` (SB3 default: constant)."""
+    desired_kl: float | None = None
+    """Adapt the learning rate after every minibatch to hold the approx-KL of the agent that moved most
+    near this (RSL-RL's rule: /1.5 above 2x, x1.5 below 0.5x); it carries across iterations and
+    checkpoints. None: `learning_rate` fixed (or annealed)."""
+    min_learning_rate: float = 1e-5
+    """Lower bound of the KL-adapted learning rate (RSL-RL: 1e-5)."""
+    max_learning_rate: float = 1e-2
+    """Upper bound of the KL-adapted learning rate (RSL-RL: 1e-2)."""
     adam_eps: float = 1e-5
     """Adam epsilon (SB3 `ActorCriticPolicy` uses 1e-5)."""
     max_grad_norm: float | None = 0.5
@@ -118,12 +126,23 @@ class PPOConfig:
         for name in ("learning_rate", "adam_eps", "clip_epsilon", "reward_scaling"):
             value = getattr(self, name)
             _require(value > 0, f"{name}={value!r}; must be > 0")
-        for name in ("max_grad_norm", "value_clip_epsilon", "obs_clip"):
+        for name in ("max_grad_norm", "value_clip_epsilon", "obs_clip", "desired_kl"):
             value = getattr(self, name)
             _require(value is None or value > 0, f"{name}={value!r}; must be > 0 or None")
         for name in ("entropy_coef", "value_coef"):
             value = getattr(self, name)
             _require(value >= 0, f"{name}={value!r}; must be >= 0")
+        if self.desired_kl is not None:
+            _require(
+                0 < self.min_learning_rate <= self.learning_rate <= self.max_learning_rate,
+                f"min_learning_rate={self.min_learning_rate!r}, learning_rate={self.learning_rate!r}, "
+                f"max_learning_rate={self.max_learning_rate!r}; with desired_kl they must satisfy "
+                "0 < min_learning_rate <= learning_rate <= max_learning_rate",
+            )
+            _require(
+                not self.anneal_learning_rate,
+                "anneal_learning_rate=True and desired_kl set: choose one learning-rate rule",
+            )
         _require(
             self.batch_size % self.minibatch_size == 0,
             f"minibatch_size={self.minibatch_size} must divide num_envs * unroll_length = "
@@ -254,6 +273,7 @@ class TrainState:
     rng: jax.Array
     iteration: jax.Array  # int32, completed update_fn calls
     env_steps: UInt64  # env steps taken so far (all devices)
+    learning_rate: jax.Array  # float32, the step size the next iteration starts from
 
 
 def agent_layout(env: Env) -> dict[str, np.ndarray]:
@@ -596,6 +616,7 @@ def make_ppo(
             rng=key_state,
             iteration=jnp.zeros((), jnp.int32),
             env_steps=UInt64(hi=0, lo=0),
+            learning_rate=jnp.asarray(config.learning_rate, jnp.float32),
         )
 
     def rollout(params, normalizer, env_state: State, rng: jax.Array, env_ids: jax.Array):
@@ -642,7 +663,7 @@ def make_ppo(
             )
 
         def minibatch_step(carry, minibatch: PPOBatch):
-            params, opt_state = carry
+            params, opt_state, learning_rate = carry
             if axis_name is None:
                 grads, metrics = jax.grad(loss_fn, has_aux=True)(params, minibatch, normalizer)
             else:
@@ -654,9 +675,19 @@ def make_ppo(
                 )
                 grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
             metrics["grad_norm"] = optax.tree.norm(grads)
+            if config.desired_kl is not None:
+                # The KL of this minibatch under the params before the step, as RSL-RL's PPO measures it;
+                # pmean'd above, so every device takes the same rate.
+                learning_rate = adapt_learning_rate(
+                    learning_rate,
+                    jnp.max(jnp.stack([metrics[f"approx_kl/{name}"] for name in ppo_networks.actors])),
+                    config.desired_kl,
+                    config.min_learning_rate,
+                    config.max_learning_rate,
+                )
             updates, opt_state = optimizer.update(grads, opt_state, params)
             params = optax.apply_updates(params, jax.tree.map(lambda u: -learning_rate * u, updates))
-            return (params, opt_state), metrics
+            return (params, opt_state, learning_rate), metrics
 
         def epoch(carry, key):
             permutation = jax.random.permutation(key, num_samples)
@@ -665,10 +696,10 @@ def make_ppo(
             )
             return jax.lax.scan(minibatch_step, carry, minibatches)
 
-        (params, opt_state), metrics = jax.lax.scan(
-            epoch, (params, opt_state), jax.random.split(rng, config.num_epochs)
+        (params, opt_state, learning_rate), metrics = jax.lax.scan(
+            epoch, (params, opt_state, learning_rate), jax.random.split(rng, config.num_epochs)
         )
-        return params, opt_state, jax.tree.map(jnp.mean, metrics)
+        return params, opt_state, learning_rate, jax.tree.map(jnp.mean, metrics)
 
     def update_fn(state: TrainState, axis_name: str | None = None) -> tuple[TrainState, Metrics]:
         rng, key_rollout, key_sgd = jax.random.split(state.rng, 3)
@@ -706,13 +737,15 @@ def make_ppo(
                 value_target=value_targets,
             ),
         )
-        if config.anneal_learning_rate:
+        if config.desired_kl is not None:
+            learning_rate = state.learning_rate
+        elif config.anneal_learning_rate:
             learning_rate = config.learning_rate * jnp.maximum(
                 1.0 - state.iteration / config.num_iterations, 0.0
             )
         else:
             learning_rate = jnp.asarray(config.learning_rate, jnp.float32)
-        params, opt_state, sgd_metrics = sgd(
+        params, opt_state, learning_rate, sgd_metrics = sgd(
             state.params, state.opt_state, batch, state.normalizer, learning_rate, key_sgd, axis_name
         )
         normalizer = state.normalizer
@@ -727,12 +760,21 @@ def make_ppo(
             rng=rng,
             iteration=state.iteration + 1,
             env_steps=state.env_steps + steps,
+            learning_rate=jnp.asarray(learning_rate, jnp.float32),
         )
         metrics = {**_rollout_metrics(data, value_targets, axis_name), **sgd_metrics, **schedule_metrics}
         metrics["learning_rate"] = learning_rate
         return new_state, metrics
 
     return jax.jit(init_fn), jax.jit(update_fn, static_argnames=("axis_name",))
+
+
+def adapt_learning_rate(learning_rate, kl, desired_kl: float, lower: float, upper: float) -> jax.Array:
+    """RSL-RL's KL rule: the step size /1.5 where `kl` > 2 `desired_kl`, x1.5 where `kl` < `desired_kl`/2,
+    kept within [lower, upper]."""
+    learning_rate = jnp.where(kl > 2.0 * desired_kl, learning_rate / 1.5, learning_rate)
+    learning_rate = jnp.where(kl < 0.5 * desired_kl, learning_rate * 1.5, learning_rate)
+    return jnp.clip(learning_rate, lower, upper).astype(jnp.float32)
 
 
 def _rollout_metrics(data: Transition, value_targets: jax.Array, axis_name: str | None) -> Metrics:

@@ -317,6 +317,23 @@ def test_compact_checkpoint_round_trip_leaves_out_the_env_state(tmp_path):
     full.close()
 
 
+def test_the_kl_adapted_learning_rate_survives_a_checkpoint_and_older_ones_get_the_configured(tmp_path):
+    init_fn, state = _one_update_state()
+    state = state.replace(learning_rate=jnp.asarray(1.234e-4, jnp.float32))
+    saver = checkpoint.Checkpointer(tmp_path)
+    saver.save(state, config_lib.to_dict(COMPACT_RUN), {}, env_state=False)
+    template = jax.eval_shape(init_fn, jax.random.PRNGKey(1))
+    assert saver.restore(template).learning_rate == np.float32(1.234e-4)
+    # A checkpoint written before the rate was saved: the run's configured one.
+    (meta_file,) = (tmp_path / "checkpoints" / "1" / "metadata").glob("*metadata*")
+    meta = json.loads(meta_file.read_text())
+    del meta["learning_rate"]
+    meta_file.write_text(json.dumps(meta))
+    saver.close()
+    restored = checkpoint.Checkpointer(tmp_path).restore(template)
+    assert restored.learning_rate == np.float32(TOY_PPO.learning_rate)
+
+
 def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
     quiet = dict(progress=False, log=lambda _: None)
     straight = train.train_stage(COMPACT_RUN, tmp_path / "straight", env=ToyReachEnv(exo=False), **quiet)

@@ -1,6 +1,7 @@
 """Tests of mjx_gait's multi-agent PPO: losses vs hand/loop references, config checks, toy-env learning."""
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -206,6 +207,16 @@ def test_actors_get_gradients_only_from_their_own_ratio_with_shared_advantages()
         ({"minibatch_size": 48}, r"minibatch_size=48 must divide num_envs \* unroll_length = 8 \* 16 = 128"),
         ({"policy_obs_key": ""}, r"policy_obs_key=''"),
         ({"network": {"activation": "relu"}}, r"network must be a networks.NetworkConfig, got dict"),
+        ({"desired_kl": 0.0}, r"desired_kl=0.0; must be > 0 or None"),
+        (
+            {"desired_kl": 0.01, "max_learning_rate": 1e-3},
+            r"min_learning_rate=1e-05, learning_rate=0.003, max_learning_rate=0.001; with desired_kl they "
+            r"must satisfy 0 < min_learning_rate <= learning_rate <= max_learning_rate",
+        ),
+        (
+            {"desired_kl": 0.01, "anneal_learning_rate": True},
+            r"anneal_learning_rate=True and desired_kl set: choose one learning-rate rule",
+        ),
     ],
 )
 def test_config_validation_names_the_bad_value(overrides, fragment):
@@ -324,6 +335,43 @@ def test_agent_layout_must_partition_the_action():
 
     with pytest.raises(ValueError, match=r"indices owned by 0 agents: \[3\], by several: \[2\]"):
         ppo.agent_layout(Overlapping())
+
+
+def test_adapt_learning_rate_follows_the_kl_rule():
+    rule = functools.partial(ppo.adapt_learning_rate, desired_kl=0.01, lower=1e-5, upper=1e-2)
+    np.testing.assert_allclose(float(rule(1e-3, 0.03)), 1e-3 / 1.5, rtol=1e-6)  # above 2x: slower
+    np.testing.assert_allclose(float(rule(1e-3, 0.004)), 1e-3 * 1.5, rtol=1e-6)  # below 0.5x: faster
+    for kl in (0.005, 0.01, 0.02):  # the band's edges included: unchanged
+        assert float(rule(1e-3, kl)) == np.float32(1e-3)
+    assert float(rule(1.2e-5, 0.03)) == np.float32(1e-5) and float(rule(8e-3, 0.0)) == np.float32(1e-2)
+
+
+@pytest.mark.parametrize(
+    "desired_kl, expected",
+    [
+        # Every minibatch's KL is far above 2 x 1e-12, except the first one's: it is measured at the
+        # rollout's own params (ratio 1, KL 0), so it speeds up. Per iteration of 4 minibatches x 2 epochs:
+        # x1.5, then /1.5 seven times; the third iteration ends on the floor 1e-5.
+        (1e-12, [3e-3 / 1.5**6, 3e-3 / 1.5**12, 1e-5]),
+        # Every KL is far below half of 1e6: x1.5 at each of the 8 steps, then up to the cap of 1.0.
+        (1e6, [3e-3 * 1.5**8, 1.0]),
+    ],
+)
+def test_kl_adapted_learning_rate_carries_across_iterations(desired_kl, expected):
+    config = dataclasses.replace(TINY, desired_kl=desired_kl, max_learning_rate=1.0)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config, episode_length=TOY_EPISODE)
+    state = init_fn(jax.random.PRNGKey(0))
+    assert float(state.learning_rate) == np.float32(3e-3)
+    for want in expected:
+        state, metrics = update_fn(state)
+        np.testing.assert_allclose(float(state.learning_rate), want, rtol=1e-5)
+        assert float(metrics["learning_rate"]) == float(state.learning_rate)
+
+
+def test_fixed_learning_rate_is_left_alone():
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), TINY, episode_length=TOY_EPISODE)
+    state, _ = update_fn(init_fn(jax.random.PRNGKey(0)))
+    assert float(state.learning_rate) == np.float32(TINY.learning_rate)
 
 
 def _returns(metrics) -> np.ndarray:
@@ -464,7 +512,7 @@ _DATA_PARALLEL_SCRIPT = textwrap.dedent(
     init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config, episode_length=50)
     mesh = jax.make_mesh((2,), ("d",))
     specs = ppo.TrainState(params=P(), opt_state=P(), normalizer=P(), env_state=P("d"), rng=P(),
-                           iteration=P(), env_steps=P())
+                           iteration=P(), env_steps=P(), learning_rate=P())
     sharded_update = jax.jit(jax.shard_map(functools.partial(update_fn, axis_name="d"), mesh=mesh,
                                            in_specs=(specs,), out_specs=(specs, P())))
     one = init_fn(jax.random.PRNGKey(0))
