@@ -490,7 +490,8 @@ def evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sweep",
         metavar="START:STOP:STEP",
-        help="evaluate every source at these right-leg strengths in one call, e.g. 1.0:0.2:-0.05",
+        help="evaluate every source at these right-leg strengths in one call, STOP excluded as in range: "
+        "1.0:0.2:-0.05 gives 1.0 ... 0.25, 1.0:0.15:-0.05 ends at 0.2",
     )
     p.add_argument("--video", action="store_true", help="render env 0 of each condition (EGL or OSMesa)")
     p.add_argument("--impl", choices=IMPLS, help="MJX implementation (default: the stored config's)")
