@@ -6,9 +6,16 @@
 #   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args, e.g. --only anyadapt]
 #   scripts/device_sweep.sh follow SECONDS
 # ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
+# Compiled programs (JAX's persistent cache, Warp's kernel cache) live in CACHE and come back as
+# $OUT/cache_jax.tgz and $OUT/cache_warp.tgz where each fits a returned file; `start` unpacks those found
+# in DEVCACHE (default .devcache/: carry it), so a later machine of the same GPU kind skips what compiled here.
 set -u
 ROOT=${ROOT:-/tmp/sweep}
 OUT=${OUT:-/tmp/out}
+CACHE=${CACHE:-/tmp/devcache}
+DEVCACHE=${DEVCACHE:-.devcache}
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$CACHE/jax} WARP_CACHE_PATH=${WARP_CACHE_PATH:-$CACHE/warp}
+cache_dir() { [ "$1" = jax ] && echo "$JAX_COMPILATION_CACHE_DIR" || echo "$WARP_CACHE_PATH"; }
 cmd=$1; shift
 running() { pgrep -f "benchmarks.sweep run" >/dev/null; }
 
@@ -26,6 +33,13 @@ snapshot() {
       sleep 3  # a save was renaming or removing a step folder
     done
   done
+  for kind in jax warp; do
+    dir=$(cache_dir $kind); [ -d "$dir" ] || continue
+    tar czf "$OUT/cache_$kind.tgz" -C "$dir" . 2>/dev/null
+    # 15 MiB: under the 16 MiB a returned file may have.
+    [ "$(stat -c %s "$OUT/cache_$kind.tgz")" -le $((15 * 1024 * 1024)) ] || {
+      echo "cache_$kind.tgz: $(du -h "$OUT/cache_$kind.tgz" | cut -f1), too large to return"; rm -f "$OUT/cache_$kind.tgz"; }
+  done
   nvidia-smi --query-gpu=name,utilization.gpu,memory.used,memory.total --format=csv >> "$ROOT/gpu.log" 2>&1
   tar czf "$OUT/logs.tgz" -C "$ROOT" $(cd "$ROOT" && ls *.log *.json *.txt 2>/dev/null)
 }
@@ -33,7 +47,11 @@ snapshot() {
 case $cmd in
   start)
     variants=$1; minutes=$2; name=${3:-sweep}; shift 3 || shift $#
-    mkdir -p "$ROOT"
+    mkdir -p "$ROOT" "$JAX_COMPILATION_CACHE_DIR" "$WARP_CACHE_PATH"
+    for kind in jax warp; do
+      tgz=$DEVCACHE/cache_$kind.tgz; dir=$(cache_dir $kind)
+      [ -f "$tgz" ] && tar xzf "$tgz" -C "$dir" && echo "cache: $tgz -> $dir ($(du -sh "$dir" | cut -f1))"
+    done
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$ROOT/device.txt" 2>&1
     setsid nohup python3 -m benchmarks.sweep run --name "$name" --variants "$variants" --root "$ROOT" \
       --max-minutes "$minutes" --concurrent "$@" > "$ROOT/sweep.log" 2>&1 < /dev/null &
