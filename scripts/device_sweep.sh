@@ -8,13 +8,15 @@
 # ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
 # Compiled programs (JAX's persistent cache, Warp's kernel cache) live in CACHE and come back as
 # $OUT/cache_jax.tgz and $OUT/cache_warp.tgz where each fits a returned file; `start` unpacks those found
-# in DEVCACHE (default .devcache/: carry it), so a later machine of the same GPU kind skips what compiled here.
+# in DEVCACHE (default .devcache/: carry it), so a later machine of the same GPU kind skips what compiled
+# here. The path is fixed: JAX's cache key holds the cache folder's path.
 set -u
 ROOT=${ROOT:-/tmp/sweep}
 OUT=${OUT:-/tmp/out}
 CACHE=${CACHE:-/tmp/devcache}
 DEVCACHE=${DEVCACHE:-.devcache}
-export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$CACHE/jax} WARP_CACHE_PATH=${WARP_CACHE_PATH:-$CACHE/warp}
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$CACHE/jax}
+export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$CACHE/warp}
 cache_dir() { [ "$1" = jax ] && echo "$JAX_COMPILATION_CACHE_DIR" || echo "$WARP_CACHE_PATH"; }
 cmd=$1; shift
 running() { pgrep -f "benchmarks.sweep run" >/dev/null; }
