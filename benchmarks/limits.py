@@ -15,6 +15,10 @@ limit is active nearly always while muscles push into it is locked on its end st
 limits.json and limits.md there (limits_<variant>.* for a variant; a `_shift<value>` suffix with --shift).
 `--shift D` adds D to the human actor's output bias before the tanh (every muscle's mean action at
 once): does the checkpoint's balance survive less co-activation? The mean episode length tells.
+
+Over the same states it measures how far the human actor is from left-right symmetry (`mjx_gait.symmetry`):
+the mean of ||mu(s) - M_a mu(M_s s)||^2 (what `--ppo mirror_coef` penalizes) and, per muscle, the mean
+|excitation(s) - excitation of its partner in the mirror image| (0 for a mirror-symmetric policy).
 """
 
 from __future__ import annotations
@@ -96,8 +100,32 @@ def joint_loads(m, states: dict, joint_names: Sequence[str]) -> dict:
     return out
 
 
+def mirror_residuals(env, ppo_config, params, normalizer, obs: dict) -> dict:
+    """The human actor's distance from its mirror image over observations `obs` ({key: [N, ...]}):
+    `loss`, the mean of ||mu(s) - M_a mu(M_s s)||^2 (raw action means, as `ppo`'s mirror loss), and
+    `excitation_difference` {muscle: mean |excitation - mirrored excitation|} (excitation = (clip(a) + 1)
+    / 2)."""
+    import jax.numpy as jnp
+
+    from mjx_gait import model as model_lib
+    from mjx_gait import ppo as ppo_lib
+
+    maps = env.mirror_maps()
+    actor = ppo_lib.make_networks(env, ppo_config).actors["human"]
+    normalize = ppo_lib._make_normalize(ppo_config)
+    key = ppo_config.policy_obs_key
+    obs = {k: jnp.asarray(v) for k, v in obs.items()}
+    mean, _ = actor.apply(params["human"], normalize(normalizer, obs)[key])
+    mirrored_obs = normalize(normalizer, {**obs, key: maps["obs"](obs[key])})[key]
+    mirrored = maps["actions"]["human"](actor.apply(params["human"], mirrored_obs)[0])
+    excitation = lambda a: (np.clip(np.asarray(a), -1.0, 1.0) + 1.0) / 2.0  # noqa: E731
+    difference = np.abs(excitation(mean) - excitation(mirrored)).mean(axis=0)
+    return {"loss": float(jnp.mean(jnp.sum((mean - mirrored) ** 2, axis=-1))),
+            "excitation_difference": dict(zip(model_lib.MUSCLES, map(float, difference), strict=True))}
+
+
 def _source(args):
-    """(env, policy, params, normalizer, schedule, stochastic) for --checkpoint or --variant."""
+    """(env, policy, params, normalizer, schedule, stochastic, PPO config) for --checkpoint or --variant."""
     import jax
     import jax.numpy as jnp
     from brax.training.acme import running_statistics
@@ -111,7 +139,7 @@ def _source(args):
         env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
         policy = ppo_lib.make_policy(env, net.run_config.ppo)
         params = shift_head(net.params, args.shift) if args.shift else net.params
-        return env, policy, params, net.normalizer, net.metadata.get("schedule"), False
+        return env, policy, params, net.normalizer, net.metadata.get("schedule"), False, net.run_config.ppo
     path, _, name = args.variant.rpartition(":")
     variants = json.loads(Path(path).read_text())
     if name not in variants:
@@ -125,7 +153,7 @@ def _source(args):
     params = ppo_lib.make_networks(env, run.ppo).init(jax.random.PRNGKey(args.seed))
     obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
     normalizer = running_statistics.init_state({k: jnp.zeros(v.shape) for k, v in obs.items()})
-    return env, ppo_lib.make_policy(env, run.ppo), params, normalizer, None, True
+    return env, ppo_lib.make_policy(env, run.ppo), params, normalizer, None, True, run.ppo
 
 
 def markdown(result: dict) -> str:
@@ -147,8 +175,16 @@ def markdown(result: dict) -> str:
             f"{j['limit_torque_mean']:+.1f} | {j['muscle_torque_mean']:+.1f} | "
             f"[{j['angle_min']:+.2f}, {j['angle_max']:+.2f}] |"
         )
-    lines += ["", "| muscle | mean control |", "| --- | --- |"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in result["muscle_ctrl_mean"].items()]
+    mirror = result.get("mirror")
+    if mirror is None:
+        lines += ["", "| muscle | mean control |", "| --- | --- |"]
+        lines += [f"| {k} | {v:.2f} |" for k, v in result["muscle_ctrl_mean"].items()]
+        return "\n".join(lines) + "\n"
+    lines += ["", f"Mirror residual of the human actor (`--ppo mirror_coef`'s loss): {mirror['loss']:.3f}.",
+              "",
+              "| muscle | mean control | mean \\|excitation - mirror image's\\| |", "| --- | --- | --- |"]
+    lines += [f"| {k} | {v:.2f} | {mirror['excitation_difference'][k]:.3f} |"
+              for k, v in result["muscle_ctrl_mean"].items()]
     return "\n".join(lines) + "\n"
 
 
@@ -196,19 +232,22 @@ def main(argv: Sequence[str] | None = None) -> dict:
     from benchmarks import termination
     from mjx_gait import model as model_lib
 
-    env, policy, params, normalizer, schedule, stochastic = _source(args)
+    env, policy, params, normalizer, schedule, stochastic, ppo_config = _source(args)
     cfg = env.config
     n_steps = max(1, round(args.seconds / cfg.ctrl_dt))
 
     def record(state):
         d = state.pipeline_state
-        return {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done}
+        return {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done,
+                "obs": state.obs}
 
     out, alive = termination.policy_rollout(env, policy, params, normalizer, args.n_envs, n_steps, args.seed,
                                             stochastic, record, schedule)
     step_time = (np.arange(n_steps) + 1) * cfg.ctrl_dt
     keep = alive & (step_time >= args.skip)[:, None]  # [T, B]
     states = {k: out[k][keep] for k in ("qpos", "qvel", "act", "ctrl")}
+    # The observation each visited state gives the policy, as the policy saw it at that step.
+    seen = {k: v[keep] for k, v in out["obs"].items()}
     joints = joint_loads(env.mj_model, states, env.reference.joint_names)
     muscles = list(model_lib.MUSCLES)
     ids = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, name) for name in muscles]
@@ -226,6 +265,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "joints": joints,
         "muscle_ctrl_mean": {m: float(ctrl[:, i].mean()) if len(ctrl) else math.nan
                              for i, m in enumerate(muscles)},
+        "mirror": mirror_residuals(env, ppo_config, params, normalizer, seen) if len(ctrl) else None,
     }
     text = markdown(result)
     print(text)

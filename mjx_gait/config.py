@@ -123,6 +123,12 @@ class RunConfig:
             )
         else:
             _require(
+                self.ppo.mirror_coef == 0,
+                f"ppo mirror_coef={self.ppo.mirror_coef!r} in stage {self.stage!r}: the mirror-symmetry loss "
+                "pulls the policy towards the left-right symmetry that weakness and the exo break, which is "
+                "what this stage measures; it is allowed only in stage 'baseline' (set mirror_coef=0)",
+            )
+            _require(
                 self.env.exo == (self.stage == "exo"),
                 f"stage {self.stage!r} needs exo={self.stage == 'exo'}, got exo={self.env.exo}",
             )

@@ -40,6 +40,7 @@ from mujoco import mjx
 from mjx_gait import model as model_lib
 from mjx_gait import reference as reference_lib
 from mjx_gait import reward as reward_lib
+from mjx_gait import symmetry
 
 # Re-exported: tests, benchmarks and notebooks reach the wrappers through the env module.
 from mjx_gait.wrappers import (  # noqa: F401
@@ -306,6 +307,21 @@ class GaitEnv(Env):
     @property
     def dt(self) -> float:
         return self.config.ctrl_dt
+
+    @property
+    def cycle_time(self) -> float:
+        """One gait cycle (s) at the target speed."""
+        return self._period / self._rho
+
+    def mirror_maps(self) -> dict:
+        """Left-right mirror maps of `obs["state"]` and of each mirrored actor's action
+        (`symmetry`): `{"obs": SignedPermutation, "actions": {"human": SignedPermutation}}`. The exo
+        (right ankle only) has no mirror image, so its actor has none."""
+        mirror = symmetry.ModelMirror(self.mj_model)
+        return {
+            "obs": symmetry.observation_map(mirror, observe_heading=self.config.observe_heading),
+            "actions": {"human": symmetry.human_action_map()},
+        }
 
     def phase(self, data) -> jax.Array:
         """Gait phase in [0, 1). The start phase is encoded as the start time, so auto-reset restores it."""

@@ -91,6 +91,11 @@ class PPOConfig:
     """Entropy bonus weight per agent (SB3 `ent_coef` default 0)."""
     value_coef: float = 0.5
     """Value loss weight (SB3 `vf_coef` default 0.5)."""
+    mirror_coef: float = 0.0
+    """Weight of the mirror-symmetry loss (Yu, Turk & Liu 2018): `mean ||mu(s) - M_a mu(M_s s)||^2` of
+    each actor the env mirrors (`env.mirror_maps()`; in `GaitEnv` the human, not the one-sided exo), mu
+    the action mean. 0 (the paper's PPO): off. For a healthy model only (`config.RunConfig` refuses it
+    under weakness, whose asymmetry is what the study measures)."""
     normalize_advantages: bool = True
     """Normalize advantages per minibatch (SB3 default), once for all agents."""
     reward_scaling: float = 1.0
@@ -129,7 +134,7 @@ class PPOConfig:
         for name in ("max_grad_norm", "value_clip_epsilon", "obs_clip", "desired_kl"):
             value = getattr(self, name)
             _require(value is None or value > 0, f"{name}={value!r}; must be > 0 or None")
-        for name in ("entropy_coef", "value_coef"):
+        for name in ("entropy_coef", "value_coef", "mirror_coef"):
             value = getattr(self, name)
             _require(value >= 0, f"{name}={value!r}; must be >= 0")
         if self.desired_kl is not None:
@@ -393,18 +398,34 @@ def _make_normalize(config: PPOConfig) -> Callable:
     return normalize
 
 
-def make_loss_fn(ppo_networks: networks.PPONetworks, config: PPOConfig) -> Callable:
+def make_loss_fn(
+    ppo_networks: networks.PPONetworks, config: PPOConfig, mirror_maps: Mapping | None = None
+) -> Callable:
     """`loss_fn(params, batch: PPOBatch, normalizer, axis_name=None) -> (loss, metrics)`.
 
-    Observations are normalized with `normalizer`, which must be the one the rollout used.
+    Observations are normalized with `normalizer`, which must be the one the rollout used. With
+    `config.mirror_coef > 0`, `mirror_maps` (`GaitEnv.mirror_maps()`: `{"obs": M_s, "actions": {agent:
+    M_a}}`) gives the mirror-symmetry loss's maps; the raw observation is mirrored, then normalized.
     """
     normalize = _make_normalize(config)
+    key = config.policy_obs_key
+    mirror = mirror_maps if config.mirror_coef > 0 else None
+    if mirror is not None:
+        unknown = set(mirror["actions"]) - set(ppo_networks.actors)
+        _require(not unknown, f"mirror_maps name actors {sorted(unknown)} that the networks lack")
 
     def loss_fn(params, batch: PPOBatch, normalizer, axis_name: str | None = None):
         obs = normalize(normalizer, batch.observation)
-        log_probs, entropies, stds = {}, {}, {}
+        if mirror is not None:
+            mirrored = {**batch.observation, key: mirror["obs"](batch.observation[key])}
+            mirrored_obs = normalize(normalizer, mirrored)[key]
+        log_probs, entropies, stds, mirror_losses = {}, {}, {}, {}
         for name, actor in ppo_networks.actors.items():
-            mean, log_std = actor.apply(params[name], obs[config.policy_obs_key])
+            mean, log_std = actor.apply(params[name], obs[key])
+            if mirror is not None and name in mirror["actions"]:
+                mirror_mean, _ = actor.apply(params[name], mirrored_obs)
+                residual = mean - mirror["actions"][name](mirror_mean)
+                mirror_losses[f"loss/mirror/{name}"] = jnp.mean(jnp.sum(residual**2, axis=-1))
             log_probs[name] = networks.gaussian_log_prob(batch.raw_action[name], mean, log_std)
             entropies[name] = jnp.broadcast_to(networks.gaussian_entropy(log_std), log_probs[name].shape)
             stds[f"action_std/{name}"] = jnp.mean(jnp.exp(log_std))
@@ -425,7 +446,10 @@ def make_loss_fn(ppo_networks: networks.PPONetworks, config: PPOConfig) -> Calla
             entropy_coef=config.entropy_coef,
             value_coef=config.value_coef,
         )
-        return loss, {**metrics, **stds}
+        if mirror_losses:
+            loss = loss + config.mirror_coef * sum(mirror_losses.values())
+            metrics["loss/total"] = loss
+        return loss, {**metrics, **stds, **mirror_losses}
 
     return loss_fn
 
@@ -581,7 +605,13 @@ def make_ppo(
     obs_sizes = _observation_sizes(env, config)
     train_env = wrap_for_training(env, episode_length, config.action_repeat, randomization_fn)
     optimizer = make_optimizer(config)
-    loss_fn = make_loss_fn(ppo_networks, config)
+    mirror_maps = None
+    if config.mirror_coef > 0:
+        if not hasattr(env, "mirror_maps"):
+            raise ValueError(f"mirror_coef={config.mirror_coef!r} needs an env with mirror_maps() "
+                             f"({type(env).__name__} has none); use mirror_coef=0")
+        mirror_maps = env.mirror_maps()
+    loss_fn = make_loss_fn(ppo_networks, config, mirror_maps)
     normalize = _make_normalize(config)
     policy_key, value_key = config.policy_obs_key, config.value_obs_key
     schedule = getattr(env, "training_schedule", None)

@@ -757,19 +757,29 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int
     return 0
 
 
+def _study_from_args(args) -> tuple[Path, list[tuple[str, RunConfig]]]:
+    """--study's output folder and plan (`study_plan`) from the parsed arguments."""
+    steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
+    main_ppo = _ppo_config(args, steps)
+    transfer_ppo = main_ppo if args.transfer_steps is None else _ppo_config(args, args.transfer_steps)
+    if transfer_ppo.mirror_coef > 0:
+        # The mirror loss is for the healthy baseline only (`RunConfig`); the transfers drop it.
+        _say(f"--ppo mirror_coef={transfer_ppo.mirror_coef:g} applies to the baseline stage only")
+        transfer_ppo = dataclasses.replace(transfer_ppo, mirror_coef=0.0)
+    output_dir = Path(args.output_dir or "runs/study")
+
+    def make_run(stage, alpha, exo, init_checkpoint):
+        ppo_config = main_ppo if stage == "baseline" else transfer_ppo
+        return _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint)
+
+    plan = study_plan(output_dir.expanduser().absolute(), make_run)
+    return output_dir, plan
+
+
 def _run(args) -> list[StageResult]:
     progress = not args.no_progress
     if args.study:
-        steps = args.steps if args.steps is not None else CLI_DEFAULT_STEPS.get(args.preset)
-        main_ppo = _ppo_config(args, steps)
-        transfer_ppo = main_ppo if args.transfer_steps is None else _ppo_config(args, args.transfer_steps)
-        output_dir = Path(args.output_dir or "runs/study")
-
-        def make_run(stage, alpha, exo, init_checkpoint):
-            ppo_config = main_ppo if stage == "baseline" else transfer_ppo
-            return _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint)
-
-        plan = study_plan(output_dir.expanduser().absolute(), make_run)
+        output_dir, plan = _study_from_args(args)
         _cli.enable_compilation_cache()
         return run_study(output_dir, plan, overwrite=args.overwrite, progress=progress,
                          max_minutes=args.max_minutes, devices=args.devices)

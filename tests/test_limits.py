@@ -124,3 +124,38 @@ def test_a_head_shift_moves_every_mean_action_through_the_tanh_and_leaves_the_in
     np.testing.assert_allclose(after, np.tanh(np.arctanh(before) - 0.5), rtol=1e-5, atol=1e-6)
     again, _ = nets.actors["human"].apply(params["human"], obs)
     np.testing.assert_array_equal(again, before)  # the caller's params are untouched
+
+
+def test_mirror_residuals_are_the_ppo_mirror_loss_of_the_committed_baseline():
+    """benchmarks.limits' mirror measure and `ppo`'s mirror loss, two code paths, on the committed
+    baseline's networks at the observations of reference states (no MJX compiled)."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_gait import checkpoint, ppo
+    from mjx_gait import env as env_lib
+
+    root = limits.Path(limits.__file__).resolve().parent.parent
+    net = checkpoint.restore_networks(root / "results/baseline")
+    env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
+    size = env.observation_size
+    rng = np.random.default_rng(0)
+    # Observations near the normalizer's mean, so that the networks see the inputs they were trained on.
+    mean, std = net.normalizer.mean, net.normalizer.std
+    obs = {k: (np.asarray(mean[k]) + np.asarray(std[k]) * rng.normal(size=(64, *size[k]))).astype(np.float32)
+           for k in size}
+    got = limits.mirror_residuals(env, net.run_config.ppo, net.params, net.normalizer, obs)
+    config = dataclasses.replace(net.run_config.ppo, mirror_coef=1.0)
+    loss_fn = ppo.make_loss_fn(ppo.make_networks(env, config), config, env.mirror_maps())
+    zeros = jnp.zeros(64)
+    batch = ppo.PPOBatch(observation={k: jnp.asarray(v) for k, v in obs.items()},
+                         raw_action={a: jnp.zeros((64, len(i))) for a, i in env.agent_actions.items()},
+                         log_prob={a: zeros for a in env.agent_actions}, value=zeros, advantage=zeros,
+                         value_target=zeros)
+    _, metrics = jax.jit(loss_fn)(net.params, batch, net.normalizer)
+    assert got["loss"] == pytest.approx(float(metrics["loss/mirror/human"]), rel=1e-4)
+    assert got["loss"] > 0.1  # the baseline is far from symmetric (3.4 over its own rollout, NOTES.md)
+    diff = got["excitation_difference"]
+    assert list(diff) == list(model_lib.MUSCLES) and all(0.0 <= v <= 1.0 for v in diff.values())
