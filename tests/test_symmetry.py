@@ -151,6 +151,11 @@ def test_names_and_signs_follow_the_model(mirror):
     assert len(mirror.joint_signs) == mirror.model.njnt - 1
     for m in (mirror.ctrl, mirror.act, mirror._joint_q, mirror._joint_v, symmetry.human_action_map()):
         assert m.is_involution()
+    plain, heading = (symmetry.observation_map(mirror, observe_heading=h) for h in (False, True))
+    assert plain.size == 65 and heading.size == 67 and heading.is_involution()
+    np.testing.assert_array_equal(heading.perm[:65], plain.perm)
+    np.testing.assert_array_equal(heading.sign[:65], plain.sign)
+    assert heading.perm[65:].tolist() == [65, 66] and heading.sign[65:].tolist() == [1.0, -1.0]  # cos, sin
     # The root's angular velocity: its local x is the pelvis's lateral axis (pitch keeps its sign).
     assert mirror.omega_map() == symmetry.SignedPermutation(np.arange(3), np.array([1.0, -1.0, -1.0]))
     rng = np.random.default_rng(0)
