@@ -314,3 +314,14 @@ def test_the_cli_keeps_the_mirror_loss_to_the_baseline(tmp_path):
     refused = r"mirror_coef=0\.5 in stage 'weakness'.*only in stage 'baseline'"
     with pytest.raises(train.RunError, match=refused):
         train._make_run_config(args, train._ppo_config(args, 2048), "weakness", 0.5, False, "x")
+
+
+def test_the_mirror_loss_needs_a_mirror_map_of_the_policy_observation(env):
+    from toy_env import ToyReachEnv  # no mirror_maps
+
+    walk = dataclasses.replace(ppo.PRESETS["tiny"], mirror_coef=1.0)
+    with pytest.raises(ValueError, match=r"mirror_coef=1\.0 needs an env with mirror_maps\(\)"):
+        ppo.make_ppo(ToyReachEnv(), walk, episode_length=10)
+    critic = dataclasses.replace(walk, policy_obs_key="critic")
+    with pytest.raises(ValueError, match=r"mirror map is of a 65-D observation, policy_obs_key='critic' is 102-D"):
+        ppo.make_ppo(env, critic)
