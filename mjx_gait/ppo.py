@@ -613,8 +613,9 @@ def make_ppo(
         mirror_maps = env.mirror_maps()
         size = obs_sizes[config.policy_obs_key]
         _require(mirror_maps["obs"].size == size,
-                 f"mirror_coef={config.mirror_coef!r}: the env's mirror map is of a {mirror_maps['obs'].size}-D "
-                 f"observation, policy_obs_key={config.policy_obs_key!r} is {size}-D; the map covers 'state'")
+                 f"mirror_coef={config.mirror_coef!r}: the env's mirror map is of a "
+                 f"{mirror_maps['obs'].size}-D observation, policy_obs_key={config.policy_obs_key!r} is "
+                 f"{size}-D; the map covers 'state'")
     loss_fn = make_loss_fn(ppo_networks, config, mirror_maps)
     normalize = _make_normalize(config)
     policy_key, value_key = config.policy_obs_key, config.value_obs_key

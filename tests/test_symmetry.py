@@ -323,5 +323,6 @@ def test_the_mirror_loss_needs_a_mirror_map_of_the_policy_observation(env):
     with pytest.raises(ValueError, match=r"mirror_coef=1\.0 needs an env with mirror_maps\(\)"):
         ppo.make_ppo(ToyReachEnv(), walk, episode_length=10)
     critic = dataclasses.replace(walk, policy_obs_key="critic")
-    with pytest.raises(ValueError, match=r"mirror map is of a 65-D observation, policy_obs_key='critic' is 102-D"):
+    sizes = r"mirror map is of a 65-D observation, policy_obs_key='critic' is 102-D"
+    with pytest.raises(ValueError, match=sizes):
         ppo.make_ppo(env, critic)
