@@ -77,7 +77,7 @@ rows = list(csv.DictReader(open(sys.argv[1])))
 r = rows[-1]
 import os; print(os.path.basename(os.path.dirname(os.path.normpath(sys.argv[1]))), "iter", r["iteration"], "steps", r["env_steps"], "ep_len", r["episode/length"],
       "reward", r["rollout/reward"], "ev", r["value/explained_variance"], "knee_stop", r.get("env/knee_stop"),
-      "steps/s", r["steps_per_s"])
+      "mirror", r.get("loss/mirror/human"), "steps/s", r["steps_per_s"])
 EOF
     done
     ls -la "$OUT"
