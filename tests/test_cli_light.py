@@ -374,7 +374,9 @@ def test_committed_sweep_variants_build_their_configs(path):
         run = train._make_run_config(args, ppo_config, "baseline", 1.0, False, args.init_checkpoint)
         for section, overrides in ((run.env, args.env), (run.ppo, args.ppo)):
             for field, value in overrides:  # dotted names (reward.qpos) reach nested configs
-                assert functools.reduce(getattr, field.split("."), section) == value, (path.name, name, field)
+                got = functools.reduce(getattr, field.split("."), section)
+                value = tuple(value) if isinstance(value, list) else value  # configs hold tuples
+                assert got == value, (path.name, name, field)
 
 
 def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, monkeypatch):
