@@ -100,6 +100,17 @@ def joint_loads(m, states: dict, joint_names: Sequence[str]) -> dict:
     return out
 
 
+def tracking_shortfall(errors: np.ndarray, joint_weights, scale: float, names: Sequence[str]) -> dict:
+    """What each angle of eq. 4a costs over errors `[N, J]` (q - q_ref, rad): {name: {rms, share}}, share
+    being w_i (1 - mean exp(-scale e_i^2)) over its sum, w normalized: the part of the qpos term's shortfall
+    from 1 (per unit dt) that the angle accounts for."""
+    w = np.asarray(joint_weights, float) / np.sum(joint_weights)
+    loss = w * (1.0 - np.exp(-scale * np.square(errors)).mean(axis=0))
+    return {"kernel_mean": float(1.0 - loss.sum()),
+            "angles": {n: {"rms": float(np.sqrt(np.mean(np.square(errors[:, i])))),
+                           "share": float(loss[i] / loss.sum())} for i, n in enumerate(names)}}
+
+
 def mirror_residuals(env, ppo_config, params, normalizer, obs: dict) -> dict:
     """The human actor's distance from its mirror image over observations `obs` ({key: [N, ...]}):
     `loss`, the mean of ||mu(s) - M_a mu(M_s s)||^2 (raw action means, as `ppo`'s mirror loss), and
@@ -175,6 +186,13 @@ def markdown(result: dict) -> str:
             f"{j['limit_torque_mean']:+.1f} | {j['muscle_torque_mean']:+.1f} | "
             f"[{j['angle_min']:+.2f}, {j['angle_max']:+.2f}] |"
         )
+    tracking = result.get("tracking")
+    if tracking is not None:
+        lines += ["", f"Eq. 4a's kernel over these states: {tracking['kernel_mean']:.3f} of 1. Share: what "
+                  "each angle accounts for of the shortfall, under the run's w_i and scale.", "",
+                  "| angle | RMS error (rad) | share |", "| --- | --- | --- |"]
+        lines += [f"| {k} | {a['rms']:.3f} | {100 * a['share']:.0f} % |"
+                  for k, a in tracking["angles"].items()]
     mirror = result.get("mirror")
     if mirror is None:
         lines += ["", "| muscle | mean control |", "| --- | --- |"]
@@ -227,6 +245,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         parser.error(f"--shift {args.shift:g} needs --checkpoint: a variant sets its start with "
                      "network.initial_mean")
 
+    import jax
     import mujoco
 
     from benchmarks import termination
@@ -238,8 +257,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
     def record(state):
         d = state.pipeline_state
+        q, q_ref = jax.vmap(env.tracked_angles)(d)  # record sees the batch
         return {"qpos": d.qpos, "qvel": d.qvel, "act": d.act, "ctrl": d.ctrl, "done": state.done,
-                "obs": state.obs}
+                "obs": state.obs, "q_err": q - q_ref}
 
     out, alive = termination.policy_rollout(env, policy, params, normalizer, args.n_envs, n_steps, args.seed,
                                             stochastic, record, schedule)
@@ -266,6 +286,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "muscle_ctrl_mean": {m: float(ctrl[:, i].mean()) if len(ctrl) else math.nan
                              for i, m in enumerate(muscles)},
         "mirror": mirror_residuals(env, ppo_config, params, normalizer, seen) if len(ctrl) else None,
+        "tracking": tracking_shortfall(
+            out["q_err"][keep], cfg.reward.qpos_joint_weights, cfg.reward.qpos_scale,
+            [*env.reference.joint_names, "pelvis_list", "pelvis_tilt"]) if len(ctrl) else None,
     }
     text = markdown(result)
     print(text)

@@ -533,6 +533,14 @@ class GaitEnv(Env):
         phase = self.phase(data) if phase is None else phase
         return data.qpos[self._ref_qadr] - self.reference.qpos(phase)
 
+    def tracked_angles(self, data, phase=None) -> tuple[jax.Array, jax.Array]:
+        """(q, q_ref) of eq. 4a (rad): the reference's joints (`reference.joint_names`), then pelvis list and
+        tilt, the order of `reward.QPOS_TERMS`."""
+        phase = self.phase(data) if phase is None else phase
+        q = jnp.concatenate([data.qpos[self._ref_qadr], self._pelvis_euler(data)[:2]])
+        q_ref = jnp.concatenate([self.reference.qpos(phase), self.reference.pelvis_euler(phase)[:2]])
+        return q, q_ref
+
     def knee_stop(self, data) -> jax.Array:
         """Share of the two knees whose extension limit (0 rad) is active: a policy that walks on locked
         knees reads 1 (`benchmarks.limits` measures the forces; this is the cheap per-step flag)."""
@@ -542,9 +550,7 @@ class GaitEnv(Env):
         """Unweighted eq. 4 terms at `data` (activations compared with `prev_act`) and the leg-joint error
         that termination reads (`EnvConfig.termination`: RMS or largest)."""
         phase = self.phase(data)
-        euler = self._pelvis_euler(data)
-        q = jnp.concatenate([data.qpos[self._ref_qadr], euler[:2]])
-        q_ref = jnp.concatenate([self.reference.qpos(phase), self.reference.pelvis_euler(phase)[:2]])
+        q, q_ref = self.tracked_angles(data, phase)
         qd = jnp.concatenate([data.qvel[self._ref_dadr], data.qvel[0:1]])
         qd_ref = jnp.concatenate(
             [self.reference.qvel(phase), self.reference.pelvis_forward_velocity(phase)[None]]

@@ -38,6 +38,7 @@ FILE_ORDER = (
     "test_distributed.py",
     "test_checkpoint.py",
     "test_termination.py",
+    "test_limits.py",
     "test_train_devices.py",
     "test_warp.py",
     "test_cli_light.py",

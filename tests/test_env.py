@@ -5,6 +5,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
@@ -44,6 +45,26 @@ def test_reset_is_on_the_reference(exo_env, exo_env_fns):
         angle = 2 * np.pi * phase
         np.testing.assert_allclose(obs[63:65], [np.cos(angle), np.sin(angle)], atol=1e-5)
         np.testing.assert_allclose(obs[24], d.qpos[2], atol=1e-6)
+
+
+def test_tracked_angles_are_each_joint_against_its_reference(exo_env, exo_env_fns):
+    from mjx_gait import reward as reward_lib
+
+    d = exo_env_fns[0](jax.random.PRNGKey(0)).pipeline_state
+    names = [*exo_env.reference.joint_names, "pelvis_list", "pelvis_tilt"]
+    assert tuple(names) == reward_lib.QPOS_TERMS
+    knee = names.index("knee_angle_l")
+    adr = exo_env.mj_model.jnt_qposadr[mujoco.mj_name2id(exo_env.mj_model, mujoco.mjtObj.mjOBJ_JOINT,
+                                                         "knee_angle_l")]
+    bent = d.replace(qpos=d.qpos.at[adr].add(-0.3))
+    q, q_ref = map(np.asarray, exo_env.tracked_angles(bent))
+    q0, q_ref0 = map(np.asarray, exo_env.tracked_angles(d))
+    np.testing.assert_allclose(q_ref, q_ref0)  # the phase reads the clock, not the pose
+    expected = q0 - q_ref0
+    expected[knee] -= 0.3
+    np.testing.assert_allclose(q - q_ref, expected, atol=1e-6)
+    assert np.abs(q0 - q_ref0).max() < 1e-2  # a reset lies on the reference
+    np.testing.assert_allclose((q - q_ref)[:-2], exo_env.joint_errors(bent), atol=1e-7)
 
 
 def test_step_rollout_no_nan_and_metrics(exo_env, exo_env_fns):

@@ -159,3 +159,34 @@ def test_mirror_residuals_are_the_ppo_mirror_loss_of_the_committed_baseline():
     assert got["loss"] > 0.1  # the baseline is far from symmetric (3.4 over its own rollout, NOTES.md)
     diff = got["excitation_difference"]
     assert list(diff) == list(model_lib.MUSCLES) and all(0.0 <= v <= 1.0 for v in diff.values())
+
+
+def test_tracking_shortfall_is_the_hand_computed_share_of_eq_4a():
+    errors = np.array([[0.5, 0.0, 0.1], [0.0, 0.0, -0.1]])
+    out = limits.tracking_shortfall(errors, (2.0, 1.0, 1.0), 8.0, ["a", "b", "c"])
+    loss_a = 0.5 * (1 - (np.exp(-8 * 0.25) + 1) / 2)
+    loss_c = 0.25 * (1 - np.exp(-8 * 0.01))
+    assert out["kernel_mean"] == pytest.approx(1 - loss_a - loss_c)
+    assert out["angles"]["a"]["share"] == pytest.approx(loss_a / (loss_a + loss_c))
+    assert out["angles"]["b"]["share"] == 0.0
+    assert out["angles"]["a"]["rms"] == pytest.approx(np.sqrt(0.125))
+    assert out["angles"]["c"]["rms"] == pytest.approx(0.1)
+
+
+def test_the_cli_on_the_committed_baseline_writes_its_tables(tmp_path, capsys):
+    """One short rollout end to end (compiles the env step once): the recorded batch reaches every table."""
+    from mjx_gait import reward as reward_lib
+
+    root = limits.Path(limits.__file__).resolve().parent.parent
+    result = limits.main(["--checkpoint", str(root / "results/baseline"), "--n-envs", "2", "--seconds", "0.4",
+                          "--skip", "0", "--out", str(tmp_path)])
+    assert result["n_states"] == 2 * 12  # 0.4 s at 30 Hz, both envs upright this early
+    tracking = result["tracking"]
+    assert tuple(tracking["angles"]) == reward_lib.QPOS_TERMS
+    assert sum(a["share"] for a in tracking["angles"].values()) == pytest.approx(1.0)
+    assert 0.0 < tracking["kernel_mean"] < 1.0
+    # The baseline's knees reach their straight stop within 0.4 s of a reset (results/baseline_limits).
+    assert result["joints"]["knee_angle_r"]["angle_max"] > -0.05
+    text = (tmp_path / "limits.md").read_text()
+    assert "Eq. 4a's kernel" in text and "| knee_angle_l |" in text and text in capsys.readouterr().out
+    assert limits.json.loads((tmp_path / "limits.json").read_text())["tracking"] == tracking
