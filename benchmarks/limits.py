@@ -101,14 +101,17 @@ def joint_loads(m, states: dict, joint_names: Sequence[str]) -> dict:
 
 
 def tracking_shortfall(errors: np.ndarray, joint_weights, scale: float, names: Sequence[str]) -> dict:
-    """What each angle of eq. 4a costs over errors `[N, J]` (q - q_ref, rad): {name: {rms, share}}, share
-    being w_i (1 - mean exp(-scale e_i^2)) over its sum, w normalized: the part of the qpos term's shortfall
-    from 1 (per unit dt) that the angle accounts for."""
+    """What each angle of eq. 4a costs over errors `[N, J]` (q - q_ref, rad): `kernel_mean`, the mean of
+    sum_i w_i exp(-scale e_i^2) with w normalized (eq. 4a per unit dt), and `angles` {name: {rms, share}},
+    share being w_i (1 - mean exp(-scale e_i^2)) over its sum: the part of the kernel's shortfall from 1
+    that the angle accounts for (0 everywhere when nothing falls short)."""
     w = np.asarray(joint_weights, float) / np.sum(joint_weights)
     loss = w * (1.0 - np.exp(-scale * np.square(errors)).mean(axis=0))
-    return {"kernel_mean": float(1.0 - loss.sum()),
+    total = loss.sum()
+    return {"kernel_mean": float(1.0 - total),
             "angles": {n: {"rms": float(np.sqrt(np.mean(np.square(errors[:, i])))),
-                           "share": float(loss[i] / loss.sum())} for i, n in enumerate(names)}}
+                           "share": float(loss[i] / total) if total > 0 else 0.0}
+                       for i, n in enumerate(names)}}
 
 
 def mirror_residuals(env, ppo_config, params, normalizer, obs: dict) -> dict:

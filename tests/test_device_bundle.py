@@ -18,11 +18,11 @@ def _tree_bytes():
     return sum((REPO / f).stat().st_size for f in files.decode().split("\0") if f and (REPO / f).is_file())
 
 
-def _run(tmp_path, room, wheels=b"w" * 500, warp=None):
+def _run(tmp_path, room):
     cache = tmp_path / "cache"
     (cache / "whl").mkdir(parents=True)
-    (cache / "whl" / "pkg-1.0-py3-none-any.whl").write_bytes(wheels)
-    (cache / "warp-1.18.0.tar.xz").write_bytes(warp if warp is not None else os.urandom(2500))
+    (cache / "whl" / "pkg-1.0-py3-none-any.whl").write_bytes(b"w" * 500)
+    (cache / "warp-1.18.0.tar.xz").write_bytes(os.urandom(2500))
     shared = tmp_path / "shared.sh"
     shared.write_text("#!/bin/sh\necho 'working tree too large to take along'\nexit 1\n")
     shared.chmod(0o755)

@@ -171,6 +171,8 @@ def test_tracking_shortfall_is_the_hand_computed_share_of_eq_4a():
     assert out["angles"]["b"]["share"] == 0.0
     assert out["angles"]["a"]["rms"] == pytest.approx(np.sqrt(0.125))
     assert out["angles"]["c"]["rms"] == pytest.approx(0.1)
+    perfect = limits.tracking_shortfall(np.zeros((2, 3)), (1.0, 1.0, 1.0), 8.0, ["a", "b", "c"])
+    assert perfect["kernel_mean"] == 1.0 and all(a["share"] == 0.0 for a in perfect["angles"].values())
 
 
 def test_the_cli_on_the_committed_baseline_writes_its_tables(tmp_path, capsys):
