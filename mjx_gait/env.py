@@ -561,7 +561,7 @@ class GaitEnv(Env):
             self.config.reward, q=q, q_ref=q_ref, qd=qd, qd_ref=qd_ref, rho=self._rho, p=p, p_ref=p_ref,
             act=data.act, prev_act=prev_act, dt=self.config.ctrl_dt,
         )
-        errors = self.joint_errors(data, phase)
+        errors = (q - q_ref)[: len(self._ref_qadr)]  # `joint_errors`, from the angles already read
         if self.config.termination == "any":
             joint_err = jnp.max(jnp.abs(errors))
         else:
