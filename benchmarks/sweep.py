@@ -248,15 +248,25 @@ def plot(folder: str | os.PathLike) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     table = folder / "summary.md"
-    lines = ["| variant | iterations | env steps | episode length | reward/step | explained var. | "
-             "forward speed | approx KL | action std | steps/s |", "|" + " --- |" * 10]
+    # Episode length alone cannot rank a stricter termination rule. The joint error is the one the run's
+    # rule ends episodes on (max over the leg joints for termination=any, their RMS otherwise); "-" where
+    # a curve does not record a column (older runs, or no curriculum).
+    lines = ["| variant | iterations | env steps | episode length | reward/step | explained var. | forward speed "
+             "| knee stop | joint error, the rule's (rad) | tolerance (rad) | approx KL | action std | steps/s |",
+             "|" + " --- |" * 13]
+
+    def cell(value, spec):
+        return "-" if math.isnan(value) else format(value, spec)
+
     for name, rows in curves.items():
         s = summary(rows)
-        lines.append(
-            f"| {name} | {s['iterations']} | {s['env_steps'] / 1e6:.1f}M | {s['episode/length']:.1f} | "
-            f"{s['rollout/reward']:.4f} | {s['value/explained_variance']:.2f} | "
-            f"{s['env/forward_speed']:.2f} | {s['approx_kl/human']:.4f} | {s['action_std/human']:.3f} | "
-            f"{s['steps_per_s']:,.0f} |")
+        cells = [name, str(s["iterations"]), f"{s['env_steps'] / 1e6:.1f}M"] + [
+            cell(s[key], spec) for key, spec in (
+                ("episode/length", ".1f"), ("rollout/reward", ".4f"), ("value/explained_variance", ".2f"),
+                ("env/forward_speed", ".2f"), ("env/knee_stop", ".3f"), ("env/joint_error", ".3f"),
+                ("schedule/max_joint_error", ".3f"), ("approx_kl/human", ".4f"), ("action_std/human", ".3f"),
+                ("steps_per_s", ",.0f"))]
+        lines.append("| " + " | ".join(cells) + " |")
     table.write_text("Means over each variant's last 10 iterations.\n\n" + "\n".join(lines) + "\n")
     print(table.read_text())
     return path

@@ -54,3 +54,35 @@ def test_the_baselines_initialization_restores_and_is_where_it_started():
     baseline = checkpoint.restore_networks(BASELINE)
     assert baseline.run_config.init_checkpoint.endswith(f"checkpoints/{pretrain.metadata['iteration']}")
     assert checkpoint.read_progress(PRETRAIN)[-1]["env_steps"] == pretrain.metadata["env_steps"]
+
+
+ANYADAPT = RESULTS / "anyadapt"  # the baseline continued under the per-joint curriculum (results/NOTES.md)
+
+
+@pytest.mark.skipif(not ANYADAPT.is_dir(), reason="no committed curriculum run")
+def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it():
+    from mjx_gait import _cli, train
+
+    stored = checkpoint.restore_networks(ANYADAPT)  # verifies the stored checksums
+    run = stored.run_config
+    baseline = checkpoint.restore_networks(BASELINE)
+    assert run.init_checkpoint.endswith(f"baseline/checkpoints/{baseline.metadata['iteration']}")
+    assert run.env.termination == "any" and run.env.max_joint_error == 0.6
+    rows = checkpoint.read_progress(ANYADAPT)
+    assert rows[-1]["iteration"] == stored.metadata["iteration"]
+    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
+    # Where the adaptive curriculum stood, so that a compact resume goes on from there (not from 1.2).
+    tolerance = stored.metadata["schedule"]["max_joint_error"]
+    assert 0.6 < tolerance < 1.2
+    assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
+    total = sum(p.stat().st_size for p in (ANYADAPT / "checkpoints").rglob("*") if p.is_file())
+    assert total < 5 * 2**20
+    # The next GPU period resumes it with gaps.json's `anyadapt` (scripts/device_sweep.sh adds --resume):
+    # that command line must build the stored config, or the resume is refused after the install.
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())["anyadapt"]
+    # impl: the GPU machine's default (warp); this host's would be jax.
+    args = _cli.train_parser().parse_args([*argv, "--impl", "warp", "--output-dir", "unused", "--resume"])
+    steps = train.CLI_DEFAULT_STEPS.get(args.preset)
+    requested = train._make_run_config(args, train._ppo_config(args, steps), "baseline", 1.0, False,
+                                       args.init_checkpoint)
+    assert config_lib.resume_differences(json.loads((ANYADAPT / "run_config.json").read_text()), requested) == []

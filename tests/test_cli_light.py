@@ -401,3 +401,26 @@ def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, m
     with pytest.raises(SystemExit, match="--only ',' names no variant; it holds a, b, c"):
         sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", ","])
     assert len(calls) == 3  # a refused call trains nothing
+
+
+def test_sweep_summary_is_the_mean_of_the_last_ten_iterations_with_dashes_for_missing_columns(tmp_path):
+    from benchmarks import sweep
+
+    # 12 iterations: the window is iterations 3-12, so a column equal to the iteration has mean 7.5.
+    cols = ("iteration", "env_steps", "episode/length", "env/knee_stop", "schedule/max_joint_error",
+            "steps_per_s")
+    lines = [",".join(cols)] + [f"{i},{i * 1000},{i},{0.1 * i},{1.2 - 0.01 * i},{100 * i}" for i in range(1, 13)]
+    (tmp_path / "curric.csv").write_text("\n".join(lines) + "\n")
+    older = [",".join(cols[:3])] + [f"{i},{i * 1000},{2 * i}" for i in range(1, 13)]
+    (tmp_path / "older.csv").write_text("\n".join(older) + "\n")
+    sweep.plot(tmp_path)
+    table = [[c.strip() for c in line.strip("|").split("|")]
+             for line in (tmp_path / "summary.md").read_text().splitlines() if line.startswith("| ")]
+    header, rows = table[0], {row[0]: row for row in table[1:]}
+    curric = dict(zip(header, rows["curric"], strict=True))
+    assert curric["iterations"] == "12" and curric["env steps"] == "0.0M"
+    assert curric["episode length"] == "7.5" and curric["knee stop"] == "0.750"
+    assert curric["tolerance (rad)"] == f"{1.2 - 0.075:.3f}" and curric["steps/s"] == "750"
+    older = dict(zip(header, rows["older"], strict=True))
+    assert older["episode length"] == "15.0"
+    assert older["knee stop"] == older["tolerance (rad)"] == older["reward/step"] == "-"
