@@ -251,9 +251,9 @@ def plot(folder: str | os.PathLike) -> Path:
     # Episode length alone cannot rank a stricter termination rule. The joint error is the one the run's
     # rule ends episodes on (max over the leg joints for termination=any, their RMS otherwise); "-" where
     # a curve does not record a column (older runs, or no curriculum).
-    lines = ["| variant | iterations | env steps | episode length | reward/step | explained var. | forward speed "
-             "| knee stop | joint error, the rule's (rad) | tolerance (rad) | approx KL | action std | steps/s |",
-             "|" + " --- |" * 13]
+    lines = ["| variant | iterations | env steps | episode length | reward/step | explained var. | "
+             "forward speed | knee stop | joint error, the rule's (rad) | tolerance (rad) | approx KL | "
+             "action std | steps/s |", "|" + " --- |" * 13]
 
     def cell(value, spec):
         return "-" if math.isnan(value) else format(value, spec)

@@ -85,4 +85,5 @@ def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(
     steps = train.CLI_DEFAULT_STEPS.get(args.preset)
     requested = train._make_run_config(args, train._ppo_config(args, steps), "baseline", 1.0, False,
                                        args.init_checkpoint)
-    assert config_lib.resume_differences(json.loads((ANYADAPT / "run_config.json").read_text()), requested) == []
+    stored_config = json.loads((ANYADAPT / "run_config.json").read_text())
+    assert config_lib.resume_differences(stored_config, requested) == []

@@ -409,7 +409,8 @@ def test_sweep_summary_is_the_mean_of_the_last_ten_iterations_with_dashes_for_mi
     # 12 iterations: the window is iterations 3-12, so a column equal to the iteration has mean 7.5.
     cols = ("iteration", "env_steps", "episode/length", "env/knee_stop", "schedule/max_joint_error",
             "steps_per_s")
-    lines = [",".join(cols)] + [f"{i},{i * 1000},{i},{0.1 * i},{1.2 - 0.01 * i},{100 * i}" for i in range(1, 13)]
+    lines = [",".join(cols)]
+    lines += [f"{i},{i * 1000},{i},{0.1 * i},{1.2 - 0.01 * i},{100 * i}" for i in range(1, 13)]
     (tmp_path / "curric.csv").write_text("\n".join(lines) + "\n")
     older = [",".join(cols[:3])] + [f"{i},{i * 1000},{2 * i}" for i in range(1, 13)]
     (tmp_path / "older.csv").write_text("\n".join(older) + "\n")
