@@ -14,6 +14,26 @@ from mjx_gait import _import_hooks
 __version__ = "0.1.0"
 
 
+def _jaxlib_version() -> tuple[int, ...] | None:
+    """The installed jaxlib's version, read without importing it (the package import stays light)."""
+    from importlib import metadata
+
+    try:
+        return tuple(int(p) for p in metadata.version("jaxlib").split(".")[:3] if p.isdigit())
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def _cpu_only() -> bool:
+    """Whether JAX will make only a CPU client (JAX_PLATFORMS, else no accelerator plugin installed)."""
+    from importlib import metadata, util
+
+    platforms = _os.environ.get("JAX_PLATFORMS", "")
+    if platforms:
+        return set(platforms.lower().split(",")) <= {"cpu"}
+    return not (util.find_spec("jax_plugins") or metadata.entry_points(group="jax_plugins"))
+
+
 def _single_thread_lapack_pool() -> None:
     """Work around a deadlock of jaxlib 0.10.0-0.11.0 on the CPU (its LAPACK kernels, not MJX or XLA).
 
@@ -26,24 +46,38 @@ def _single_thread_lapack_pool() -> None:
     computation. Skipped where the user sizes the pool (PJRT_NPROC, NPROC) and on hosts with an
     accelerator plugin, whose client the variable would also size.
     """
-    from importlib import metadata, util
-
-    try:  # the installed version, read without importing jaxlib (the package import stays light)
-        version = tuple(int(p) for p in metadata.version("jaxlib").split(".")[:3] if p.isdigit())
-    except metadata.PackageNotFoundError:
+    version = _jaxlib_version()
+    if version is None or not (0, 10, 0) <= version < (0, 11, 1):
         return
-    if not (0, 10, 0) <= version < (0, 11, 1) or {"PJRT_NPROC", "NPROC"} & set(_os.environ):
+    if {"PJRT_NPROC", "NPROC"} & set(_os.environ):
         return
-    platforms = _os.environ.get("JAX_PLATFORMS", "")
-    if platforms:
-        cpu_only = set(platforms.lower().split(",")) <= {"cpu"}
-    else:
-        cpu_only = not (util.find_spec("jax_plugins") or metadata.entry_points(group="jax_plugins"))
-    if cpu_only:
+    if _cpu_only():
         _os.environ["PJRT_NPROC"] = "1"
 
 
+CPU_CODEGEN_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _cpu_codegen() -> None:
+    """XLA:CPU's older loop emitters instead of its fusion emitters, on the jaxlibs the project pins.
+
+    For the 26-muscle model on 2 CPU cores (jaxlib 0.10.2) they compile the wrapped env step in 45 s
+    instead of 53 (means of 4 runs each, benchmarks/README.md) at the same speed within the host's noise,
+    and the compile-bound test suite runs about a sixth faster. Float32 results agree to about 1e-7
+    (reduction order). Only where JAX makes a CPU client alone: an unknown flag in XLA_FLAGS aborts the
+    process, and other jaxlibs may not know this one. The user's own setting of the flag wins; read
+    when JAX creates its client, as PJRT_NPROC.
+    """
+    version = _jaxlib_version()
+    flags = _os.environ.get("XLA_FLAGS", "")
+    if version is None or not (0, 10, 0) <= version < (0, 11, 0) or "xla_cpu_use_fusion_emitters" in flags:
+        return
+    if _cpu_only():
+        _os.environ["XLA_FLAGS"] = f"{flags} {CPU_CODEGEN_FLAG}".strip()
+
+
 _single_thread_lapack_pool()
+_cpu_codegen()
 _import_hooks.quiet_missing_warp()
 
 

@@ -151,6 +151,29 @@ def test_import_sizes_the_cpu_pool_on_the_deadlocking_jaxlibs(env, expected, tmp
     assert proc.stdout.split() == [expected, "False"], proc.stderr
 
 
+@pytest.mark.parametrize(
+    "env, expected",
+    [
+        ({}, "--xla_cpu_use_fusion_emitters=false"),  # jaxlib 0.10.x, CPU only: the faster emitters
+        ({"XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+         "--xla_force_host_platform_device_count=2 --xla_cpu_use_fusion_emitters=false"),  # appended
+        ({"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}, "--xla_cpu_use_fusion_emitters=true"),  # kept
+        ({"JAX_PLATFORMS": "cuda"}, ""),  # an accelerator client: untouched
+    ],
+)
+def test_import_picks_the_cpu_emitters_only_where_the_flag_is_known(env, expected, tmp_path):
+    import importlib.metadata
+
+    version = tuple(int(p) for p in importlib.metadata.version("jaxlib").split(".")[:3])
+    if not (0, 10, 0) <= version < (0, 11, 0):
+        expected = env.get("XLA_FLAGS", "")
+    script = "import os, mjx_gait\nprint(repr(os.environ.get('XLA_FLAGS', '')))"
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env={**base, "PYTHONPATH": str(ROOT), **env}, timeout=120)
+    assert proc.stdout.strip() == repr(expected), proc.stderr
+
+
 _BUILD = """
 import logging, sys
 {block}
