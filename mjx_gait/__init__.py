@@ -62,8 +62,8 @@ def _cpu_codegen() -> None:
     """XLA:CPU's older loop emitters instead of its fusion emitters, on the jaxlibs the project pins.
 
     For the 26-muscle model on 2 CPU cores (jaxlib 0.10.2) they compile the wrapped env step in 45 s
-    instead of 53 (means of 4 runs each, benchmarks/README.md) at the same speed within the host's noise,
-    and the compile-bound test suite runs about a sixth faster. Float32 results agree to about 1e-7
+    instead of 53 (means of 4 runs each, benchmarks/README.md) at the same speed within the host's noise;
+    four of the slowest tests, run in turn, took 518 s instead of 623. Float32 results agree to about 1e-7
     (reduction order). Only where JAX makes a CPU client alone: an unknown flag in XLA_FLAGS aborts the
     process, and other jaxlibs may not know this one. The user's own setting of the flag wins; read
     when JAX creates its client, as PJRT_NPROC.

@@ -56,7 +56,8 @@ def test_the_baselines_initialization_restores_and_is_where_it_started():
     assert checkpoint.read_progress(PRETRAIN)[-1]["env_steps"] == pretrain.metadata["env_steps"]
 
 
-ANYADAPT = RESULTS / "anyadapt"  # the baseline continued under the per-joint curriculum (results/NOTES.md)
+ANYADAPT = RESULTS / "curriculum" / "anyadapt"  # the baseline, continued under the per-joint curriculum
+# (results/NOTES.md): one level down, so that results/ as a study still finds the baseline as its alpha 1
 
 
 @pytest.mark.skipif(not ANYADAPT.is_dir(), reason="no committed curriculum run")
