@@ -2,8 +2,9 @@
 # Split the GPU machine's install bundle so that every call fits its 64 MiB, however large the tracked tree.
 # ../shared/tools/device-bundle.sh downloads the wheels and packs warp-lang into ~/.cache/mjx_gait_device; it
 # puts warp's first part beside the wheels and gives up once the wheels and the tree leave no room for it
-# (a 9.8 MB tree did). This script reads the same cache and, when that happens, gives the wheels a call of
-# their own and warp-lang the calls after it. It prints the calls to make.
+# (a 9.8 MB tree did). This script reads the same cache and, when that happens, gives the wheels calls of
+# their own (as many as they need once the tree grows: an 11.7 MB tree left 53.3 MB of a call's 64 MiB for
+# 54.2 MB of wheels) and warp-lang the calls after them. It prints the calls to make.
 #   PYTHON=.venv/bin/python scripts/device_bundle.sh
 # BUNDLE_DIR (default: the checkout) receives .whl/ and .dw/; SHARED_BUNDLE and CALL_LIMIT (bytes a call
 # carries) are there for the tests.
@@ -16,11 +17,22 @@ cd "${BUNDLE_DIR:-$top}"
 wv=$(${PYTHON:-python3} -c "import importlib.metadata as m; print(m.version('warp-lang'))" 2>/dev/null || echo 1.18.0)
 warp=$cache/warp-$wv.tar.xz
 [ -f "$warp" ] && ls "$cache"/whl/*.whl >/dev/null || { echo "no bundle cache in $cache"; exit 1; }
-rm -rf .whl .dw; mkdir -p .whl; cp "$cache"/whl/*.whl .whl/
 limit=${CALL_LIMIT:-$((64 * 1024 * 1024))}
 room=$((limit - tree - 2 * 1024 * 1024))  # the tree travels with every call; 2 MiB to spare
-wheels=$(du -cb .whl/*.whl | tail -1 | cut -f1)
-((wheels <= room)) || { echo "the wheels ($wheels bytes) and the tree ($tree bytes) exceed one call"; exit 1; }
+biggest=$(ls -S "$cache"/whl/*.whl | head -1)
+((room > 0 && $(stat -c %s "$biggest") <= room)) || {  # refused before an earlier split is touched
+  echo "the largest wheel ($(basename "$biggest"), $(stat -c %s "$biggest") bytes) and the tree ($tree bytes) exceed one call"
+  exit 1; }
+rm -rf .whl .dw
+# The wheels in groups that each fit a call (first fit, largest first): .whl/g1, .whl/g2, ...
+used=()
+for f in $(ls -S "$cache"/whl/*.whl); do
+  size=$(stat -c %s "$f"); g=0
+  while ((g < ${#used[@]})) && ((used[g] + size > room)); do g=$((g + 1)); done
+  ((g < ${#used[@]})) && used[g]=$((used[g] + size)) || used+=("$size")
+  mkdir -p ".whl/g$((g + 1))"; cp "$f" ".whl/g$((g + 1))/"
+done
+nw=${#used[@]}
 total=$(stat -c %s "$warp"); off=0; i=1
 while [ "$off" -lt "$total" ]; do
   mkdir -p ".dw/p$i"
@@ -29,9 +41,12 @@ while [ "$off" -lt "$total" ]; do
 done
 n=$((i - 1))
 for ((k = 1; k <= n; k++)); do cat ".dw/p$k/part"; done | cmp -s - "$warp" || { echo "the parts do not add up to $warp"; exit 1; }
-echo "wheels $(du -sh .whl | cut -f1) alone; warp-lang $wv in $n parts; working tree $tree bytes; $((n + 1)) calls:"
-echo "Call 1, carry [\".whl\"]:"
-echo '  set -e; python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl; mkdir -p /tmp/wp'
-for ((k = 1; k < n; k++)); do echo "Call $((k + 1)), carry [\".dw/p$k\"]:"; echo "  cp .dw/p$k/part /tmp/wp/$k"; done
-echo "Call $((n + 1)), carry [\".dw/p$n\"], then yours:"
+echo "wheels $(du -sh .whl | cut -f1) in $nw group(s); warp-lang $wv in $n parts; working tree $tree bytes; $((nw + n)) calls:"
+for ((k = 1; k <= nw; k++)); do
+  echo "Call $k, carry [\".whl/g$k\"]:"
+  install=""; ((k == nw)) && install=" && python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site /tmp/whl/*.whl"
+  echo "  set -e; mkdir -p /tmp/whl /tmp/wp && cp .whl/g$k/*.whl /tmp/whl/$install"
+done
+for ((k = 1; k < n; k++)); do echo "Call $((nw + k)), carry [\".dw/p$k\"]:"; echo "  cp .dw/p$k/part /tmp/wp/$k"; done
+echo "Call $((nw + n)), carry [\".dw/p$n\"], then yours:"
 echo "  cp .dw/p$n/part /tmp/wp/$n && cat \$(ls /tmp/wp/* | sort -t/ -k4 -n) | xz -d | tar xf - -C /tmp/site || exit 1; export PYTHONPATH=/tmp/site:\$PWD PYTHONUNBUFFERED=1; YOUR COMMAND"

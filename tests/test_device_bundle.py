@@ -1,5 +1,6 @@
 """scripts/device_bundle.sh: when the tracked tree leaves warp-lang no room beside the wheels, the wheels go
-alone and warp-lang's archive is cut into parts that each fit one call with the tree. Bytes only (seconds)."""
+in groups of their own and warp-lang's archive is cut into parts, each fitting one call with the tree. Bytes
+only (seconds)."""
 
 import os
 import subprocess
@@ -18,16 +19,17 @@ def _tree_bytes():
     return sum((REPO / f).stat().st_size for f in files.decode().split("\0") if f and (REPO / f).is_file())
 
 
-def _run(tmp_path, room):
+def _run(tmp_path, room, wheels=(500,)):
     cache = tmp_path / "cache"
     (cache / "whl").mkdir(parents=True)
-    (cache / "whl" / "pkg-1.0-py3-none-any.whl").write_bytes(b"w" * 500)
+    for k, size in enumerate(wheels):
+        (cache / "whl" / f"pkg{k}-1.0-py3-none-any.whl").write_bytes(b"w" * size)
     (cache / "warp-1.18.0.tar.xz").write_bytes(os.urandom(2500))
     shared = tmp_path / "shared.sh"
     shared.write_text("#!/bin/sh\necho 'working tree too large to take along'\nexit 1\n")
     shared.chmod(0o755)
     out = tmp_path / "bundle"
-    out.mkdir()
+    out.mkdir(exist_ok=True)
     env = {**os.environ, "MJX_GAIT_DEVICE_CACHE": str(cache), "SHARED_BUNDLE": str(shared),
            "BUNDLE_DIR": str(out), "CALL_LIMIT": str(_tree_bytes() + SPARE + room),
            "PYTHON": sys.executable}
@@ -44,13 +46,32 @@ def test_warp_is_cut_into_parts_that_fit_a_call_and_add_up(tmp_path):
     assert [p.stat().st_size for p in parts] == [1000, 1000, 500]
     assert not (out / ".dw" / "p4").exists()
     assert b"".join(p.read_bytes() for p in parts) == (cache / "warp-1.18.0.tar.xz").read_bytes()
-    assert (out / ".whl" / "pkg-1.0-py3-none-any.whl").read_bytes() == b"w" * 500
+    assert (out / ".whl" / "g1" / "pkg0-1.0-py3-none-any.whl").read_bytes() == b"w" * 500
     assert "in 3 parts" in result.stdout and "Call 4, carry [\".dw/p3\"]" in result.stdout
+    assert "pip install" in result.stdout.split("Call 2")[0]  # the one wheel call installs
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="bash script")
-def test_wheels_that_leave_no_room_are_refused_with_their_size(tmp_path):
+def test_wheels_that_outgrow_a_call_go_in_groups_and_the_last_installs_them_all(tmp_path):
+    result, out, _ = _run(tmp_path, room=1000, wheels=(600, 500, 300))
+    assert result.returncode == 0, result.stdout + result.stderr
+    groups = {g.name: sorted(f.name for f in g.iterdir()) for g in (out / ".whl").iterdir()}
+    # First fit, largest first: 600 + 300 in one call, 500 in the next.
+    assert groups == {"g1": ["pkg0-1.0-py3-none-any.whl", "pkg2-1.0-py3-none-any.whl"],
+                      "g2": ["pkg1-1.0-py3-none-any.whl"]}
+    calls = result.stdout.split("Call ")[1:]
+    assert calls[0].startswith("1, carry [\".whl/g1\"]") and "pip install" not in calls[0]
+    assert calls[1].startswith("2, carry [\".whl/g2\"]") and "--target /tmp/site /tmp/whl/*.whl" in calls[1]
+    assert calls[2].startswith("3, carry [\".dw/p1\"]") and len(calls) == 5  # warp's 2500 bytes in 3 parts
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="bash script")
+def test_a_wheel_that_leaves_no_room_is_refused_with_its_size_and_the_last_split_kept(tmp_path):
+    out = tmp_path / "bundle"
+    (out / ".dw" / "p1").mkdir(parents=True)
+    (out / ".dw" / "p1" / "part").write_bytes(b"earlier")
     result, out, _ = _run(tmp_path, room=400)
     assert result.returncode == 1
-    assert "the wheels (500 bytes)" in result.stdout and "exceed one call" in result.stdout
-    assert not (out / ".dw").exists()
+    assert "the largest wheel (pkg0-1.0-py3-none-any.whl, 500 bytes)" in result.stdout
+    assert "exceed one call" in result.stdout
+    assert (out / ".dw" / "p1" / "part").read_bytes() == b"earlier"  # refused before anything is removed
