@@ -7,6 +7,7 @@ Importing the package loads neither jax nor mujoco (the CLIs check their argumen
 that need them import them.
 """
 
+import functools as _functools
 import os as _os
 
 from mjx_gait import _import_hooks
@@ -24,6 +25,7 @@ def _jaxlib_version() -> tuple[int, ...] | None:
         return None
 
 
+@_functools.cache  # two import-time settings ask; scanning the installed plugins takes about 11 ms
 def _cpu_only() -> bool:
     """Whether JAX will make only a CPU client (JAX_PLATFORMS, else no accelerator plugin installed)."""
     from importlib import metadata, util

@@ -130,6 +130,13 @@ def test_import_mjx_gait_is_light_and_keeps_its_api(tmp_path):
     assert proc.stdout.splitlines() == ["[]", f"True True {mjx_gait.__version__}"], proc.stderr
 
 
+def _import_in_a_fresh_process(script, env, unset, tmp_path):
+    """`script` (which imports mjx_gait) in a new interpreter, with `unset` removed from this one's env."""
+    base = {k: v for k, v in os.environ.items() if k not in unset}
+    return subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env={**base, "PYTHONPATH": str(ROOT), **env}, timeout=120)
+
+
 @pytest.mark.parametrize(
     "env, expected",
     [
@@ -139,15 +146,10 @@ def test_import_mjx_gait_is_light_and_keeps_its_api(tmp_path):
     ],
 )
 def test_import_sizes_the_cpu_pool_on_the_deadlocking_jaxlibs(env, expected, tmp_path):
-    import importlib.metadata
-
-    version = tuple(int(p) for p in importlib.metadata.version("jaxlib").split(".")[:3])
-    if not (0, 10, 0) <= version < (0, 11, 1):
+    if not (0, 10, 0) <= mjx_gait._jaxlib_version() < (0, 11, 1):
         expected = env.get("PJRT_NPROC", "None")
     script = "import os, sys, mjx_gait\nprint(os.environ.get('PJRT_NPROC'), 'jaxlib' in sys.modules)"
-    base = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC", "JAX_PLATFORMS")}
-    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          env={**base, "PYTHONPATH": str(ROOT), **env}, timeout=120)
+    proc = _import_in_a_fresh_process(script, env, ("PJRT_NPROC", "NPROC", "JAX_PLATFORMS"), tmp_path)
     assert proc.stdout.split() == [expected, "False"], proc.stderr
 
 
@@ -162,15 +164,10 @@ def test_import_sizes_the_cpu_pool_on_the_deadlocking_jaxlibs(env, expected, tmp
     ],
 )
 def test_import_picks_the_cpu_emitters_only_where_the_flag_is_known(env, expected, tmp_path):
-    import importlib.metadata
-
-    version = tuple(int(p) for p in importlib.metadata.version("jaxlib").split(".")[:3])
-    if not (0, 10, 0) <= version < (0, 11, 0):
+    if not (0, 10, 0) <= mjx_gait._jaxlib_version() < (0, 11, 0):
         expected = env.get("XLA_FLAGS", "")
     script = "import os, mjx_gait\nprint(repr(os.environ.get('XLA_FLAGS', '')))"
-    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
-    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          env={**base, "PYTHONPATH": str(ROOT), **env}, timeout=120)
+    proc = _import_in_a_fresh_process(script, env, ("XLA_FLAGS", "JAX_PLATFORMS"), tmp_path)
     assert proc.stdout.strip() == repr(expected), proc.stderr
 
 
