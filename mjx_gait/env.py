@@ -19,7 +19,9 @@ Observation `obs["state"]`, 65-D, shared by the human and the exo actor (paper: 
   [65:67]  only with `observe_heading`: cos, sin of the pelvis yaw (heading vs the walking direction +x)
 `obs["critic"]`: "state" repeats it; "privileged" (default) appends the reference joint angles at
 the current phase (10), the strength scales of the 26 muscles (`GaitEnv.strength`) and the exo command (1):
-102-D.
+102-D; "termination" appends to that what ends an episode besides a fall, which no other input shows: the
+pelvis lag behind the target-speed point (m), the termination rule's joint error (rad) and the tolerance
+it is held to (rad): 105-D. `observation_layout` names the segments (a transfer maps inputs by them).
 """
 
 from __future__ import annotations
@@ -56,7 +58,13 @@ log = logging.getLogger(__name__)
 
 OBS_SIZE = 65
 IMPLS = ("jax", "warp")
-CRITIC_OBS = ("state", "privileged")
+CRITIC_OBS = ("state", "privileged", "termination")
+PRIVILEGED = ("privileged", "termination")  # the critic_obs values that append the privileged inputs
+STATE_SEGMENTS = (
+    ("leg_qpos", 12), ("leg_qvel", 12), ("pelvis_height", 1), ("pelvis_roll_pitch", 2),
+    ("pelvis_velocity", 3), ("pelvis_angular_velocity", 3), ("activations", 26), ("contact", 4),
+    ("phase", 2),
+)
 TERMINATIONS = ("rms", "any")
 
 
@@ -102,6 +110,8 @@ class EnvConfig:
     """Append cos and sin of the pelvis yaw to the 65-D observation (67-D): the paper's observation has
     no heading, so a policy cannot see that it turned."""
     critic_obs: str = "privileged"
+    """What the critic observes besides `obs["state"]` (`CRITIC_OBS`, module docstring): "termination"
+    lets it see how near the lag and joint-error rules are to ending the episode."""
     impl: str = "jax"
     reference: str | None = None
     """Path of a user reference (`.json`, `.mot`, `.sto`, `.csv`); None is the built-in gait."""
@@ -198,6 +208,19 @@ class Trace:
     pelvis_pos: jax.Array  # [S, 3]
 
 
+def observation_layout(config: EnvConfig, n_reference_joints: int) -> dict[str, tuple[tuple[str, int], ...]]:
+    """The named segments of `obs["state"]` and `obs["critic"]` under `config`, in order (module docstring);
+    `n_reference_joints` is the reference's tracked joint count (10 for the built-in gait)."""
+    state = STATE_SEGMENTS + ((("heading", 2),) if config.observe_heading else ())
+    critic = state
+    if config.critic_obs in PRIVILEGED:
+        critic += (("reference_qpos", n_reference_joints), ("strength", len(model_lib.MUSCLES)),
+                   ("exo_cmd", 1))
+    if config.critic_obs == "termination":
+        critic += (("termination", 3),)
+    return {"state": state, "critic": critic}
+
+
 def resolve_impl(impl: str) -> str:
     """ "auto": "warp" on an NVIDIA GPU with warp-lang installed (2-3x faster there, and closer to native
     MuJoCo in float32), else "jax". Other values are checked and returned."""
@@ -288,8 +311,12 @@ class GaitEnv(Env):
 
     @property
     def _critic_size(self) -> int:
-        return self._state_size + (len(self.reference.joint_names) + len(model_lib.MUSCLES) + 1
-                           if self.config.critic_obs == "privileged" else 0)
+        return sum(size for _, size in self.observation_layout()["critic"])
+
+    def observation_layout(self, config: EnvConfig | None = None) -> dict[str, tuple[tuple[str, int], ...]]:
+        """Each observation's named segments in order (`observation_layout`) under this env's config, or
+        under `config` (a transfer source's) with this env's reference."""
+        return observation_layout(self.config if config is None else config, len(self.reference.joint_names))
 
     @property
     def action_size(self) -> int:
@@ -357,16 +384,16 @@ class GaitEnv(Env):
             time=jnp.asarray(phase0 * self._period / self._rho, data.time.dtype),
         )
         data = mjx.forward(self.sys, data)
-        obs = self._observation(data, jnp.zeros(()))
+        # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
+        info = {"start_time": data.time}
+        # Kept through auto-reset like start_time; PPO sets them before or after each rollout.
+        info.update({k: jnp.asarray(v, jnp.float32) for k, v in self.schedule_start.items()})
+        obs = self._observation(data, jnp.zeros(()), info, self._rule_error(self.joint_errors(data)))
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
         metrics.update({"joint_error": zero, "pelvis_lag": zero, "knee_stop": zero, "exo_torque": zero,
                         "reward": zero})
-        # Auto-reset restores the first state and keeps info, so the start time stays the episode's.
-        info = {"start_time": data.time}
-        # Kept through auto-reset like start_time; PPO sets them before or after each rollout.
-        info.update({k: jnp.asarray(v, jnp.float32) for k, v in self.schedule_start.items()})
         return State(data, obs, zero, zero, metrics, info)
 
     def training_schedule(self, env_steps: jax.Array) -> dict[str, jax.Array]:
@@ -496,7 +523,7 @@ class GaitEnv(Env):
         yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return jnp.stack([roll, pitch, yaw])
 
-    def _observation(self, data, exo_cmd) -> dict[str, jax.Array]:
+    def _observation(self, data, exo_cmd, info, joint_err) -> dict[str, jax.Array]:
         euler = self._pelvis_euler(data)
         c, s = jnp.cos(euler[2]), jnp.sin(euler[2])
         v = data.qvel[:3]
@@ -519,13 +546,15 @@ class GaitEnv(Env):
             ]
         )
         state = jnp.nan_to_num(state.astype(jnp.float32), posinf=0.0, neginf=0.0)
-        critic = state
-        if self.config.critic_obs == "privileged":
-            critic = jnp.concatenate(
-                [state, self.reference.qpos(phase).astype(jnp.float32), self.strength().astype(jnp.float32),
-                 jnp.reshape(exo_cmd, (1,)).astype(jnp.float32)]
-            )
-        return {"state": state, "critic": critic}
+        critic = [state]
+        if self.config.critic_obs in PRIVILEGED:
+            critic += [self.reference.qpos(phase), self.strength(), jnp.reshape(exo_cmd, (1,))]
+        if self.config.critic_obs == "termination":
+            lag = self.config.target_speed * (data.time - info["start_time"]) - data.qpos[0]
+            tolerance = info.get("max_joint_error", self.config.max_joint_error)
+            critic.append(jnp.stack([lag, joint_err, tolerance]))
+        critic = [c.astype(jnp.float32) for c in critic]
+        return {"state": state, "critic": jnp.nan_to_num(jnp.concatenate(critic), posinf=0.0, neginf=0.0)}
 
     def joint_errors(self, data, phase=None) -> jax.Array:
         """Angle minus reference angle of the tracked leg joints (`reference.joint_names`, rad): what
@@ -561,12 +590,14 @@ class GaitEnv(Env):
             self.config.reward, q=q, q_ref=q_ref, qd=qd, qd_ref=qd_ref, rho=self._rho, p=p, p_ref=p_ref,
             act=data.act, prev_act=prev_act, dt=self.config.ctrl_dt,
         )
-        errors = (q - q_ref)[: len(self._ref_qadr)]  # `joint_errors`, from the angles already read
+        # `joint_errors`, from the angles already read.
+        return terms, self._rule_error((q - q_ref)[: len(self._ref_qadr)])
+
+    def _rule_error(self, errors: jax.Array) -> jax.Array:
+        """What the termination rule compares with its tolerance: the largest or the RMS joint error."""
         if self.config.termination == "any":
-            joint_err = jnp.max(jnp.abs(errors))
-        else:
-            joint_err = jnp.sqrt(jnp.mean(jnp.square(errors)))
-        return terms, joint_err
+            return jnp.max(jnp.abs(errors))
+        return jnp.sqrt(jnp.mean(jnp.square(errors)))
 
     def _finish(self, state: State, data, action, nan) -> State:
         cfg = self.config
@@ -580,7 +611,7 @@ class GaitEnv(Env):
         done = fell | off | nan
         reward = jnp.where(nan, 0.0, reward)
         exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())
-        obs = self._observation(data, exo_cmd)
+        obs = self._observation(data, exo_cmd, state.info, joint_err)
         metrics = {f"reward/{k}": jnp.where(nan, 0.0, v) for k, v in terms.items()}
         metrics.update(
             nan=nan.astype(jnp.float32),

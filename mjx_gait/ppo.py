@@ -506,6 +506,70 @@ def _override_params(fresh: dict, given: Mapping | None) -> dict:
     return params
 
 
+def _count(normalizer) -> jax.Array:
+    count = normalizer.count
+    return (jnp.float32(count.hi) * jnp.float32(2.0**32) + jnp.float32(count.lo)
+            if isinstance(count, UInt64) else jnp.float32(count))
+
+
+def widen_inputs(params: Mapping, normalizer, source_layout: Mapping, layout: Mapping, obs_keys: Mapping):
+    """Networks and normalizer of a source whose observations lack segments that this run's have.
+
+    `source_layout` and `layout` map each obs key to its named segments `((name, size), ...)` in order
+    (`GaitEnv.observation_layout`); `obs_keys` maps each network in `params` to the obs key it reads. Each
+    source segment moves to where this run's layout puts it; a new segment gets zero first-layer weights
+    and normalizer mean 0, std 1, so the widened networks compute what the source's computed, and training
+    then learns to use it. Returns (params, normalizer, {obs key: new segment names}). A source segment
+    this run lacks, or one of another size, is a ValueError: inputs can be added, not dropped.
+    """
+    index, added = {}, {}
+    for key, target in layout.items():
+        source = tuple(source_layout.get(key, target))
+        if source == tuple(target):
+            continue
+        offsets, size = {}, 0
+        for name, n in target:
+            offsets[name], size = (size, n), size + n
+        rows = []
+        for name, n in source:
+            if name not in offsets:
+                raise ValueError(f"obs {key!r}: the source observes {name!r} ({n}), which this run's "
+                                 f"observation lacks (it has {', '.join(offsets)}); inputs can be added, "
+                                 "not dropped")
+            if offsets[name][1] != n:
+                raise ValueError(f"obs {key!r}: segment {name!r} has {n} features in the source, "
+                                 f"{offsets[name][1]} here")
+            rows.extend(range(offsets[name][0], offsets[name][0] + n))
+        index[key] = (np.asarray(rows), size)
+        added[key] = [name for name, _ in target if name not in dict(source)]
+    if not index:
+        return params, normalizer, {}
+    params = dict(params)
+    for name, key in obs_keys.items():
+        if name not in params or key not in index:
+            continue
+        rows, size = index[key]
+        tree = params[name]
+        first = dict(tree["params"]["mlp"]["hidden_0"])
+        if first["kernel"].shape[0] != len(rows):
+            raise ValueError(f"{name!r} reads {first['kernel'].shape[0]} inputs, the source layout of obs "
+                             f"{key!r} has {len(rows)}")
+        first["kernel"] = jnp.zeros((size, first["kernel"].shape[1]), first["kernel"].dtype).at[rows].set(
+            first["kernel"])
+        mlp = {**tree["params"]["mlp"], "hidden_0": first}
+        params[name] = {**tree, "params": {**tree["params"], "mlp": mlp}}
+    count = _count(normalizer)
+    fields = {"mean": 0.0, "std": 1.0, "summed_variance": None}  # variance = summed / count: std 1
+    widened = {}
+    for field, fill in fields.items():
+        values = dict(getattr(normalizer, field))
+        for key, (rows, size) in index.items():
+            old = jnp.asarray(values[key])
+            values[key] = jnp.full((size,), count if fill is None else fill, old.dtype).at[rows].set(old)
+        widened[field] = values
+    return params, normalizer.replace(**widened), added
+
+
 def release_constant_features(normalizer, min_std: float = 1e-3):
     """A transferred normalizer with every feature that never varied (std < min_std) set to mean 0 and
     std 1, and the number of such features per obs key.
@@ -514,9 +578,7 @@ def release_constant_features(normalizer, min_std: float = 1e-3):
     strength scales are all 1; stage 2's right-leg ones are alpha) would normalize to +-obs_clip. Passed
     through unscaled instead, it stays in range; further updates move it slowly (the count is large).
     """
-    count = normalizer.count
-    count = (jnp.float32(count.hi) * jnp.float32(2.0**32) + jnp.float32(count.lo)
-             if isinstance(count, UInt64) else jnp.float32(count))
+    count = _count(normalizer)
     mean, std, summed, released = {}, {}, {}, {}
     for key in normalizer.mean:
         flat = jnp.asarray(normalizer.std[key]) < min_std

@@ -62,7 +62,6 @@ TRANSFER_PPO_FIELDS = (
     "obs_clip",
     "network.critic_hidden_sizes",
 )
-TRANSFER_ENV_FIELDS = ("critic_obs",)
 
 
 class RunError(ValueError):
@@ -540,7 +539,6 @@ def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
     actors = run.ppo.network.actor_hidden_sizes
     checked = [
         *(f"ppo.{f}" for f in TRANSFER_PPO_FIELDS),
-        *(f"env.{f}" for f in TRANSFER_ENV_FIELDS),
         *(f"ppo.network.actor_hidden_sizes.{a}" for a in shared if a in actors),
     ]
     requested, source_config = config_lib.to_dict(run), config_lib.to_dict(source.run_config)
@@ -557,14 +555,29 @@ def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
     fresh = sorted(names - set(source.params))
     unused = sorted(set(source.params) - names)
     normalizer, released = ppo.release_constant_features(source.normalizer)
+    params = {name: source.params[name] for name in shared}
+    widened = ""
+    if hasattr(env, "observation_layout") and isinstance(source.run_config.env, EnvConfig):
+        # Another critic_obs or observe_heading: inputs mapped by name, new ones with zero weights.
+        obs_keys = {name: run.ppo.policy_obs_key for name in shared if name != networks.CRITIC}
+        obs_keys[networks.CRITIC] = run.ppo.value_obs_key
+        try:
+            params, normalizer, added = ppo.widen_inputs(
+                params, normalizer, env.observation_layout(source.run_config.env), env.observation_layout(),
+                obs_keys)
+        except ValueError as exc:
+            raise RunError(f"--init-checkpoint {run.init_checkpoint}: {exc}") from exc
+        widened = "".join(f"; new {key} inputs with zero weights (the networks compute what they did): "
+                          f"{', '.join(names)}" for key, names in sorted(added.items()))
     log(
         f"transfer from {source.path}: {', '.join(shared)} and the observation normalizer copied"
         + (f"; newly initialized: {', '.join(fresh)}" if fresh else "")
         + (f"; not used here: {', '.join(unused)}" if unused else "")
         + "; features constant in the source passed through unscaled: "
         + ", ".join(f"{key} {n}" for key, n in sorted(released.items()))
+        + widened
     )
-    return {name: source.params[name] for name in shared}, normalizer
+    return params, normalizer
 
 
 def _get_dotted(tree: Mapping, name: str):

@@ -5,6 +5,7 @@
 # as the machine returns at most 8 files), plus the logs.
 #   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args, e.g. --only anyadapt]
 #   scripts/device_sweep.sh follow SECONDS
+#   scripts/device_sweep.sh evaluate [SECONDS]   (after the sweep: $OUT/eval_<variant>.tgz, 32 envs each)
 # ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
 # Compiled programs (JAX's persistent cache, Warp's kernel cache) live in CACHE and come back as
 # $OUT/cache_jax.tgz and $OUT/cache_warp.tgz where each fits a returned file; `start` unpacks those found
@@ -14,6 +15,7 @@ set -u
 ROOT=${ROOT:-/tmp/sweep}
 OUT=${OUT:-/tmp/out}
 CACHE=${CACHE:-/tmp/devcache}
+EVAL=${EVAL:-/tmp/eval}
 DEVCACHE=${DEVCACHE:-.devcache}
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$CACHE/jax}
 export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$CACHE/warp}
@@ -82,5 +84,22 @@ EOF
     done
     ls -la "$OUT"
     ;;
-  *) echo "usage: $0 start VARIANTS MAX_MINUTES [NAME] | follow SECONDS"; exit 2 ;;
+  evaluate)
+    # Issue 12's evaluation of each run's latest checkpoint (deterministic, 32 envs, SECONDS of walking,
+    # default 20): a policy can lengthen its episodes and still walk worse without the lag rule.
+    seconds=${1:-20}
+    running && { echo "the sweep is still running: evaluate once it has ended"; exit 1; }
+    mkdir -p "$OUT" "$EVAL"
+    for run in "$ROOT"/*/; do
+      name=$(basename "$run")
+      ls "$run/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$' || continue
+      ${PYTHON:-python3} -m mjx_gait.evaluate --checkpoint "$run" --n-envs "${N_ENVS:-32}" --seconds "$seconds" \
+        --output-dir "$EVAL/$name" --overwrite > "$EVAL/$name.log" 2>&1 \
+        || { echo "$name: evaluation failed"; tail -5 "$EVAL/$name.log"; continue; }
+      tar czf "$OUT/eval_$name.tgz" -C "$EVAL" "$name"
+      echo "$name: $(grep -m1 "| ours" "$EVAL/$name/table1.md")"
+    done
+    ls -la "$OUT"
+    ;;
+  *) echo "usage: $0 start VARIANTS MAX_MINUTES [NAME] | follow SECONDS | evaluate [SECONDS]"; exit 2 ;;
 esac

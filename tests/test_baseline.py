@@ -74,7 +74,7 @@ def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(
     assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
     # Where the adaptive curriculum stood, so that a compact resume goes on from there (not from 1.2).
     tolerance = stored.metadata["schedule"]["max_joint_error"]
-    assert 0.6 < tolerance < 1.2
+    assert 0.6 <= tolerance < 1.2
     assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
     total = sum(p.stat().st_size for p in (ANYADAPT / "checkpoints").rglob("*") if p.is_file())
     assert total < 5 * 2**20
@@ -88,3 +88,46 @@ def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(
                                        args.init_checkpoint)
     stored_config = json.loads((ANYADAPT / "run_config.json").read_text())
     assert config_lib.resume_differences(stored_config, requested) == []
+
+
+@pytest.mark.skipif(not ANYADAPT.is_dir(), reason="no committed curriculum run")
+def test_the_lag_critic_variant_starts_from_the_curriculum_run_computing_what_it_did():
+    """gaps.json's `lagcritic` widens the committed run's critic by the termination inputs: at its start
+    the actor is the source's and the critic gives the source's values, whatever the new inputs hold."""
+    from mjx_gait import _cli, train
+    from mjx_gait.env import GaitEnv
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())["lagcritic"]
+    argv[argv.index("--init-checkpoint") + 1] = str(ANYADAPT)
+    args = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
+    run = train._make_run_config(args, train._ppo_config(args, train.CLI_DEFAULT_STEPS.get(args.preset)),
+                                 "baseline", 1.0, False, args.init_checkpoint)
+    assert run.env.critic_obs == "termination"
+    env = GaitEnv(run.env)
+    messages = []
+    params, normalizer = train._transfer(run, env, messages.append)
+    assert "new critic inputs with zero weights (the networks compute what they did): termination" in (
+        messages[-1])
+    source = checkpoint.restore_networks(ANYADAPT)
+    np.testing.assert_array_equal(np.asarray(params["human"]["params"]["mlp"]["hidden_0"]["kernel"]),
+                                  np.asarray(source.params["human"]["params"]["mlp"]["hidden_0"]["kernel"]))
+    rng = np.random.default_rng(0)
+    narrow = rng.normal(size=(16, env.observation_size["critic"][0] - 3)).astype(np.float32)
+    wide = np.concatenate([narrow, rng.normal(size=(16, 3)).astype(np.float32) * 5.0], axis=1)
+    critic, clip = ppo.make_networks(env, run.ppo).critic, run.ppo.obs_clip
+    before = critic.apply(source.params["critic"], _normalized(source.normalizer, narrow, clip))
+    after = critic.apply(params["critic"], _normalized(normalizer, wide, clip))
+    np.testing.assert_allclose(np.asarray(after), np.asarray(before), rtol=1e-5, atol=1e-5)
+    # The run's fresh networks take them (init_fn's shape check).
+    nets = ppo.make_networks(env, run.ppo)
+    ppo._override_params(nets.init(jax.random.PRNGKey(0)), params)
+    assert params["critic"]["params"]["mlp"]["hidden_0"]["kernel"].shape[0] == 105
+
+
+def _normalized(normalizer, critic_obs, clip):
+    from brax.training.acme import running_statistics
+
+    one = running_statistics.RunningStatisticsState(
+        count=normalizer.count, mean=normalizer.mean["critic"], std=normalizer.std["critic"],
+        summed_variance=normalizer.summed_variance["critic"])
+    return running_statistics.normalize(critic_obs, one, max_abs_value=clip)

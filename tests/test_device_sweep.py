@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import tarfile
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -14,11 +15,11 @@ SCRIPT = REPO / "scripts" / "device_sweep.sh"
 LIMIT = 15 * 1024 * 1024
 
 
-def _run(tmp_path, *args):
+def _run(tmp_path, *args, extra=None):
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "WARP_CACHE_PATH")}
     env.update(ROOT=str(tmp_path / "root"), OUT=str(tmp_path / "out"), CACHE=str(tmp_path / "cache"),
                DEVCACHE=str(tmp_path / "carried"),
-               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}")
+               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}", **(extra or {}))
     (tmp_path / "root").mkdir(exist_ok=True)
     return subprocess.run(["bash", str(SCRIPT), *args], cwd=REPO, env=env, capture_output=True, text=True,
                           timeout=120)
@@ -62,3 +63,39 @@ def test_start_unpacks_a_carried_cache_where_the_runs_look(tmp_path):
 
     assert (tmp_path / "cache/jax/jit_init_fn-def-cache").read_bytes() == b"compiled"
     assert f"{tmp_path / 'carried/cache_jax.tgz'} -> {tmp_path / 'cache/jax'}" in result.stdout
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="bash script")
+def test_evaluate_runs_issue_12s_evaluation_on_each_checkpointed_run_and_packs_it(tmp_path):
+    # A stand-in for `python3 -m mjx_gait.evaluate` that records its arguments and writes a Table 1; the
+    # real evaluation is tests/test_evaluate.py's.
+    fake = tmp_path / "fake_python"
+    fake.write_text(textwrap.dedent(f"""\
+        #!{sys.executable}
+        import pathlib, sys
+        args = sys.argv[1:]
+        out = pathlib.Path(args[args.index("--output-dir") + 1])
+        out.mkdir(parents=True, exist_ok=True)
+        seconds = args[args.index("--seconds") + 1]
+        (out / "table1.md").write_text(f"| a | b |\\n| 100% | ours (2/2 envs) | speed {{seconds}} |\\n")
+        with open({str(tmp_path / 'calls')!r}, "a") as f:
+            f.write(" ".join(args) + "\\n")
+        sys.exit(3 if "broken" in args[args.index("--checkpoint") + 1] else 0)
+        """))
+    fake.chmod(0o755)
+    root = tmp_path / "root"
+    for name, has_checkpoint in (("walks", True), ("fresh", False), ("broken", True)):
+        (root / name / "checkpoints").mkdir(parents=True)
+        if has_checkpoint:
+            (root / name / "checkpoints" / "12").mkdir()
+
+    result = _run(tmp_path, "evaluate", "7", extra={"PYTHON": str(fake), "EVAL": str(tmp_path / "eval")})
+
+    assert result.returncode == 0, result.stderr
+    calls = (tmp_path / "calls").read_text().splitlines()
+    assert len(calls) == 2  # "fresh" has no checkpoint yet
+    assert all("-m mjx_gait.evaluate" in c and "--n-envs 32 --seconds 7" in c for c in calls)
+    assert _members(tmp_path / "out" / "eval_walks.tgz") == ["walks/table1.md"]
+    assert not (tmp_path / "out" / "eval_broken.tgz").exists()
+    assert "walks: | 100% | ours (2/2 envs) | speed 7 |" in result.stdout
+    assert "broken: evaluation failed" in result.stdout

@@ -103,6 +103,41 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
 
 
+def test_termination_critic_sees_the_lag_the_rule_error_and_the_tolerance(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    s0 = reset(jax.random.PRNGKey(4))
+    a = jnp.zeros(27).at[26].set(1.0)
+    s1 = step(step(s0, a), a)
+    seen = copy.copy(exo_env)
+    seen.config = dataclasses.replace(exo_env.config, critic_obs="termination", termination="any")
+    info = {**s1.info, "max_joint_error": jnp.asarray(0.45, jnp.float32)}
+    out = seen._finish(s1.replace(info=info), s1.pipeline_state, a, jnp.array(False))
+    critic = np.asarray(out.obs["critic"])
+    assert critic.shape == (105,) and seen.observation_size["critic"] == (105,)
+    # The privileged 102 inputs as before; then the lag of the test above, by hand, the largest
+    # joint error against the reference at this phase, and the tolerance in info.
+    np.testing.assert_allclose(critic[:102], np.asarray(s1.obs["critic"]), atol=1e-6)  # eager vs jit
+    x = float(s1.pipeline_state.qpos[0])
+    errors = np.asarray(seen.joint_errors(s1.pipeline_state))
+    np.testing.assert_allclose(critic[102:], [1.25 * 2 / 30 - x, np.abs(errors).max(), 0.45], atol=1e-5)
+    assert critic[103] == pytest.approx(float(out.metrics["joint_error"]))
+    # Without a tolerance in info (no curriculum) the config's.
+    plain = seen._finish(s1, s1.pipeline_state, a, jnp.array(False))
+    assert float(plain.obs["critic"][104]) == pytest.approx(exo_env.config.max_joint_error)
+
+
+def test_observation_layout_adds_up_to_the_observations():
+    assert sum(n for _, n in env_lib.STATE_SEGMENTS) == env_lib.OBS_SIZE
+    sizes = {"state": 65, "privileged": 102, "termination": 105}
+    for critic_obs in env_lib.CRITIC_OBS:
+        for heading in (False, True):
+            layout = env_lib.observation_layout(
+                env_lib.EnvConfig(critic_obs=critic_obs, observe_heading=heading), 10)
+            assert sum(n for _, n in layout["state"]) == 65 + 2 * heading
+            assert sum(n for _, n in layout["critic"]) == sizes[critic_obs] + 2 * heading
+            assert layout["critic"][: len(layout["state"])] == layout["state"]
+
+
 def test_joint_error_curriculum_moves_the_tolerance_that_ends_an_episode(exo_env, exo_env_fns):
     reset, step = exo_env_fns
     assert "max_joint_error" not in reset(jax.random.PRNGKey(4)).info  # no curriculum: state unchanged

@@ -673,3 +673,45 @@ def test_adaptive_schedule_moves_after_each_rollout_from_its_termination_rate():
         expected += rates[-1] + per_iteration / 1000.0
         np.testing.assert_allclose(np.asarray(state.env_state.info["stage"]), expected, rtol=1e-5)
     assert max(rates) > 0  # episodes ended, so the rate that was handed on is not trivially 0
+
+
+def test_widen_inputs_keeps_what_the_networks_compute_and_refuses_to_drop_inputs():
+    # A critic and an actor of 5 inputs ("a" 2, "b" 3) widened to a layout that puts a new "n" (2) between
+    # them and a new "z" (1) at the end of the critic's input.
+    source = {"state": (("a", 2), ("b", 3)), "critic": (("a", 2), ("b", 3))}
+    layout = {"state": source["state"], "critic": (("a", 2), ("n", 2), ("b", 3), ("z", 1))}
+    critic = networks.Critic(hidden_sizes=(8,))
+    actor = networks.GaussianActor(action_size=2, hidden_sizes=(8,))
+    k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(0), 4)
+    params = {"critic": critic.init(k1, jnp.zeros((1, 5))), "human": actor.init(k2, jnp.zeros((1, 5)))}
+    data = jax.random.normal(k3, (64, 5)) * 3.0 + 1.0
+    stats = running_statistics.init_state({"state": jnp.zeros(5), "critic": jnp.zeros(5)})
+    stats = running_statistics.update(stats, {"state": data, "critic": data})
+    wide_params, wide_stats, added = ppo.widen_inputs(
+        params, stats, source, layout, {"human": "state", "critic": "critic"})
+    assert added == {"critic": ["n", "z"]}
+    np.testing.assert_array_equal(np.asarray(wide_stats.mean["state"]), np.asarray(stats.mean["state"]))
+    new = np.array([2, 3, 7])
+    np.testing.assert_array_equal(np.asarray(wide_stats.mean["critic"])[new], 0.0)
+    np.testing.assert_allclose(np.asarray(wide_stats.std["critic"])[new], 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(wide_stats.std["critic"])[[0, 1, 4, 5, 6]],
+                                  np.asarray(stats.std["critic"]))
+    # Same values on the source's inputs, whatever the new ones hold.
+    extra = jax.random.normal(k4, (64, 3)) * 10.0
+    wide = jnp.concatenate([data[:, :2], extra[:, :2], data[:, 2:], extra[:, 2:]], axis=1)
+    def value(p, stats_, obs):
+        one = running_statistics.RunningStatisticsState(
+            count=stats_.count, mean=stats_.mean["critic"], summed_variance=stats_.summed_variance["critic"],
+            std=stats_.std["critic"])
+        return critic.apply(p["critic"], running_statistics.normalize(obs, one))
+
+    before, after = value(params, stats, data), value(wide_params, wide_stats, wide)
+    np.testing.assert_allclose(np.asarray(after), np.asarray(before), rtol=1e-5, atol=1e-6)
+    assert np.abs(np.asarray(before)).max() > 1e-3
+    assert wide_params["human"] is params["human"]
+    # The source's own layout is a no-op; dropping or resizing a segment is refused by name.
+    assert ppo.widen_inputs(params, stats, source, source, {"critic": "critic"})[2] == {}
+    with pytest.raises(ValueError, match=r"obs 'critic': the source observes 'b' \(3\), which this run's"):
+        ppo.widen_inputs(params, stats, source, {**layout, "critic": (("a", 2), ("z", 3))}, {})
+    with pytest.raises(ValueError, match=r"segment 'b' has 3 features in the source, 4 here"):
+        ppo.widen_inputs(params, stats, source, {**layout, "critic": (("a", 2), ("b", 4))}, {})

@@ -82,7 +82,8 @@ def test_help_mentions_every_flag(capsys):
         (["--ppo", "learning_rate=-1"], "learning_rate=-1; must be > 0"),
         (["--ppo", "lerning_rate=1e-4"], "--ppo lerning_rate: no field 'lerning_rate'"),
         (["--ppo", "gamma"], "argument --ppo: 'gamma' is not FIELD=VALUE"),
-        (["--env", "critic_obs=secret"], "critic_obs must be one of ('state', 'privileged'), got 'secret'"),
+        (["--env", "critic_obs=secret"],
+         "critic_obs must be one of ('state', 'privileged', 'termination'), got 'secret'"),
         (["--env", "reward.qpos=-1"], "reward weight qpos must be >= 0, got -1"),
         (
             ["--episode-length", "20", "--env", "episode_length=30"],
