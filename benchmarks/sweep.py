@@ -48,6 +48,7 @@ PANELS = (
     ("action_std/human", "action std (human)"),
     ("env/fell", "fall rate per step"),
     ("env/off_reference", "off-reference rate per step"),
+    ("env/lag_off", "of which the pelvis lag (rate per step)"),
     ("env/forward_speed", "pelvis forward speed (m/s; target 1.25)"),
     ("env/joint_error", "leg-joint error (rad)"),
     ("env/pelvis_lag", "pelvis lag behind 1.25 m/s (m)"),

@@ -515,6 +515,17 @@ class ProgressLog:
         new = self._columns is None
         if new:
             self._columns = [*LOG_COLUMNS, *sorted(k for k in row if k not in LOG_COLUMNS)]
+        elif added := sorted(k for k in row if k not in self._columns):
+            # A resumed run that logs a metric its earlier rows lack: widen the file (those rows read NaN).
+            with self.path.open(newline="") as f:
+                kept = list(csv.DictReader(f))
+            self._columns += added
+            tmp = self.path.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as f:
+                writer = csv.DictWriter(f, self._columns, restval="")
+                writer.writeheader()
+                writer.writerows(kept)
+            os.replace(tmp, self.path)
         with self.path.open("a", newline="") as f:
             writer = csv.DictWriter(f, self._columns, extrasaction="ignore", restval="")
             if new:

@@ -391,7 +391,8 @@ class GaitEnv(Env):
         obs = self._observation(data, jnp.zeros(()), info, self._rule_error(self.joint_errors(data)))
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
-        metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "forward_speed": zero})
+        metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "lag_off": zero,
+                        "forward_speed": zero})
         metrics.update({"joint_error": zero, "pelvis_lag": zero, "knee_stop": zero, "exo_torque": zero,
                         "reward": zero})
         return State(data, obs, zero, zero, metrics, info)
@@ -606,8 +607,10 @@ class GaitEnv(Env):
         fell = data.qpos[2] < cfg.min_pelvis_height
         off = joint_err > state.info.get("max_joint_error", cfg.max_joint_error)
         lag = cfg.target_speed * (data.time - state.info["start_time"]) - data.qpos[0]
+        lag_off = jnp.zeros((), bool)
         if cfg.max_pelvis_lag is not None:
-            off = off | (jnp.abs(lag) > cfg.max_pelvis_lag)
+            lag_off = jnp.abs(lag) > cfg.max_pelvis_lag
+            off = off | lag_off
         done = fell | off | nan
         reward = jnp.where(nan, 0.0, reward)
         exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())
@@ -617,6 +620,7 @@ class GaitEnv(Env):
             nan=nan.astype(jnp.float32),
             fell=fell.astype(jnp.float32),
             off_reference=off.astype(jnp.float32),
+            lag_off=lag_off.astype(jnp.float32),  # the share of off_reference that the lag rule ended
             forward_speed=data.qvel[0],
             joint_error=joint_err,
             pelvis_lag=lag.astype(jnp.float32),

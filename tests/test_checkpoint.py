@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -357,6 +358,21 @@ def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
     assert not _leaves_equal(resumed.state.params, straight.state.params)
     # The Adam state and normalizer were carried over: the normalizer saw all 4 rollouts.
     assert int(resumed.state.normalizer.count) == 4 * 128
+
+
+def test_progress_log_widens_for_a_metric_that_a_resumed_run_adds(tmp_path):
+    path = tmp_path / "progress.csv"
+    log = checkpoint.ProgressLog(path)
+    for i in (1, 2):
+        log.write({"iteration": i, "env_steps": 10 * i, "a": 0.5 * i})
+    resumed = checkpoint.ProgressLog(path, from_iteration=2)
+    resumed.write({"iteration": 3, "env_steps": 30, "a": 1.5, "new": 7.0})
+    resumed.write({"iteration": 4, "env_steps": 40, "new": 8.0})
+    rows = checkpoint.read_progress(path)
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert [r["a"] for r in rows][:3] == [0.5, 1.0, 1.5] and math.isnan(rows[3]["a"])
+    assert math.isnan(rows[0]["new"]) and math.isnan(rows[1]["new"]) and rows[2]["new"] == 7.0
+    assert rows[3]["new"] == 8.0
 
 
 def test_compact_resume_carries_an_adaptive_curriculum_on(tmp_path):

@@ -101,6 +101,7 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         lagged.config = dataclasses.replace(exo_env.config, max_pelvis_lag=tolerance)
         out = lagged._finish(s1, s1.pipeline_state, a, jnp.array(False))
         assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
+        assert float(out.metrics["lag_off"]) == ended  # the lag's share of off_reference
 
 
 def test_termination_critic_sees_the_lag_the_rule_error_and_the_tolerance(exo_env, exo_env_fns):
@@ -143,7 +144,8 @@ def test_joint_error_curriculum_moves_the_tolerance_that_ends_an_episode(exo_env
     assert "max_joint_error" not in reset(jax.random.PRNGKey(4)).info  # no curriculum: state unchanged
     cur = copy.copy(exo_env)
     cur.config = dataclasses.replace(
-        exo_env.config, max_joint_error=0.5, max_joint_error_start=1.0, curriculum_steps=1000
+        exo_env.config, max_joint_error=0.5, max_joint_error_start=1.0, curriculum_steps=1000,
+        max_pelvis_lag=10.0,  # on, but far from ending it
     )
     # Linear from 1.0 to 0.5 over 1000 env steps, then held.
     for steps, limit in ((0, 1.0), (400, 0.8), (1000, 0.5), (5000, 0.5)):
@@ -158,6 +160,7 @@ def test_joint_error_curriculum_moves_the_tolerance_that_ends_an_episode(exo_env
         info = {**s1.info, "max_joint_error": jnp.asarray(tolerance, jnp.float32)}
         out = cur._finish(s1.replace(info=info), s1.pipeline_state, a, jnp.array(False))
         assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
+        assert float(out.metrics["lag_off"]) == 0.0  # a joint ended it, not the lag
     # A curriculum env's reset carries a tolerance in info (the final one, what evaluation applies), so
     # that auto-reset keeps it; traced only (compiling a second reset costs 20 s).
     assert jax.eval_shape(cur.reset, jax.random.PRNGKey(4)).info["max_joint_error"].shape == ()
