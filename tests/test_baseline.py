@@ -60,23 +60,29 @@ ANYADAPT = RESULTS / "curriculum" / "anyadapt"  # the baseline, continued under 
 # (results/NOTES.md): one level down, so that results/ as a study still finds the baseline as its alpha 1
 
 
-@pytest.mark.skipif(not ANYADAPT.is_dir(), reason="no committed curriculum run")
-def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it():
+# Its checkpoint 260, the curriculum's best evaluated one (0.80 rad; results/NOTES.md, 2026-12-21).
+ANYADAPT_260 = RESULTS / "curriculum" / "anyadapt_260"
+
+
+@pytest.mark.parametrize("run_dir", [ANYADAPT, ANYADAPT_260], ids=["anyadapt", "anyadapt_260"])
+def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(run_dir):
     from mjx_gait import _cli, train
 
-    stored = checkpoint.restore_networks(ANYADAPT)  # verifies the stored checksums
+    if not run_dir.is_dir():
+        pytest.skip("no committed curriculum run")
+    stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
     run = stored.run_config
     baseline = checkpoint.restore_networks(BASELINE)
     assert run.init_checkpoint.endswith(f"baseline/checkpoints/{baseline.metadata['iteration']}")
     assert run.env.termination == "any" and run.env.max_joint_error == 0.6
-    rows = checkpoint.read_progress(ANYADAPT)
+    rows = checkpoint.read_progress(run_dir)
     assert rows[-1]["iteration"] == stored.metadata["iteration"]
     assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
     # Where the adaptive curriculum stood, so that a compact resume goes on from there (not from 1.2).
     tolerance = stored.metadata["schedule"]["max_joint_error"]
     assert 0.6 <= tolerance < 1.2
     assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
-    total = sum(p.stat().st_size for p in (ANYADAPT / "checkpoints").rglob("*") if p.is_file())
+    total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
     assert total < 5 * 2**20
     # The next GPU period resumes it with gaps.json's `anyadapt` (scripts/device_sweep.sh adds --resume):
     # that command line must build the stored config, or the resume is refused after the install.
@@ -86,7 +92,7 @@ def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(
     steps = train.CLI_DEFAULT_STEPS.get(args.preset)
     requested = train._make_run_config(args, train._ppo_config(args, steps), "baseline", 1.0, False,
                                        args.init_checkpoint)
-    stored_config = json.loads((ANYADAPT / "run_config.json").read_text())
+    stored_config = json.loads((run_dir / "run_config.json").read_text())
     assert config_lib.resume_differences(stored_config, requested) == []
 
 
