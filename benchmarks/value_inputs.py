@@ -89,12 +89,15 @@ def measure(checkpoint_path, n_envs: int = 32, seconds: float = 13.3, seed: int 
     keep &= ended[None, :]  # exact returns only: the episode ended inside the window
     env_ids = np.broadcast_to(np.arange(n_envs), keep.shape)[keep]
     inputs, target = obs[keep], returns[keep]
-    mean = np.asarray(net.normalizer.mean["critic"])
-    std = np.asarray(net.normalizer.std["critic"])
-    scaled = np.clip((inputs[:, :n_own] - mean) / std, -run_ppo.obs_clip, run_ppo.obs_clip)
-    critic = ppo.make_networks(env_lib.GaitEnv(source_config), run_ppo).critic
-    value = np.asarray(jax.jit(critic.apply)(net.params["critic"], scaled))
-    extra = inputs[:, -3:]
+    # Normalized as the widened normalizer does: the source's own for its inputs, so the widened critic
+    # gives the checkpoint's values (ppo.widen_inputs).
+    mean, std = np.asarray(normalizer.mean["critic"]), np.asarray(normalizer.std["critic"])
+    normalized = (inputs - mean) / std
+    if run_ppo.obs_clip is not None:
+        normalized = np.clip(normalized, -run_ppo.obs_clip, run_ppo.obs_clip)
+    critic = ppo.make_networks(env, run_ppo).critic
+    value = np.asarray(jax.jit(critic.apply)(params["critic"], normalized))
+    scaled, extra = normalized[:, :n_own], inputs[:, -3:]
     test = env_ids % 4 == 0
     if test.all() or not test.any():
         raise SystemExit(f"only {int(ended.sum())} of {n_envs} episodes ended inside {seconds} s: too few "

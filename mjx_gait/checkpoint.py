@@ -502,14 +502,17 @@ class ProgressLog:
                 self._columns = list(reader.fieldnames or [])
                 kept = [row for row in reader if _int(row.get("iteration")) <= from_iteration]
         if self._columns:
-            tmp = self.path.with_suffix(".csv.tmp")
-            with tmp.open("w", newline="") as f:
-                writer = csv.DictWriter(f, self._columns)
-                writer.writeheader()
-                writer.writerows(kept)
-            os.replace(tmp, self.path)
+            self._rewrite(kept)
         elif self.path.exists():
             self.path.unlink()
+
+    def _rewrite(self, rows: list[dict]) -> None:
+        tmp = self.path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, self._columns, restval="")
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(tmp, self.path)
 
     def write(self, row: Mapping[str, Any]) -> None:
         new = self._columns is None
@@ -520,12 +523,7 @@ class ProgressLog:
             with self.path.open(newline="") as f:
                 kept = list(csv.DictReader(f))
             self._columns += added
-            tmp = self.path.with_suffix(".csv.tmp")
-            with tmp.open("w", newline="") as f:
-                writer = csv.DictWriter(f, self._columns, restval="")
-                writer.writeheader()
-                writer.writerows(kept)
-            os.replace(tmp, self.path)
+            self._rewrite(kept)
         with self.path.open("a", newline="") as f:
             writer = csv.DictWriter(f, self._columns, extrasaction="ignore", restval="")
             if new:

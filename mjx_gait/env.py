@@ -388,7 +388,11 @@ class GaitEnv(Env):
         info = {"start_time": data.time}
         # Kept through auto-reset like start_time; PPO sets them before or after each rollout.
         info.update({k: jnp.asarray(v, jnp.float32) for k, v in self.schedule_start.items()})
-        obs = self._observation(data, jnp.zeros(()), info, self._rule_error(self.joint_errors(data)))
+        termination = None
+        if self.config.critic_obs == "termination":  # no lag yet: the episode starts here
+            tolerance = info.get("max_joint_error", self.config.max_joint_error)
+            termination = jnp.stack([0.0, self._rule_error(self.joint_errors(data)), tolerance])
+        obs = self._observation(data, jnp.zeros(()), termination)
         zero = jnp.zeros(())
         metrics = {f"reward/{k}": zero for k in self.config.reward.weights}
         metrics.update({"nan": zero, "fell": zero, "off_reference": zero, "lag_off": zero,
@@ -524,7 +528,8 @@ class GaitEnv(Env):
         yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return jnp.stack([roll, pitch, yaw])
 
-    def _observation(self, data, exo_cmd, info, joint_err) -> dict[str, jax.Array]:
+    def _observation(self, data, exo_cmd, termination=None) -> dict[str, jax.Array]:
+        """`termination`: (pelvis lag, rule error, tolerance), read only by critic_obs="termination"."""
         euler = self._pelvis_euler(data)
         c, s = jnp.cos(euler[2]), jnp.sin(euler[2])
         v = data.qvel[:3]
@@ -551,11 +556,8 @@ class GaitEnv(Env):
         if self.config.critic_obs in PRIVILEGED:
             critic += [self.reference.qpos(phase), self.strength(), jnp.reshape(exo_cmd, (1,))]
         if self.config.critic_obs == "termination":
-            lag = self.config.target_speed * (data.time - info["start_time"]) - data.qpos[0]
-            tolerance = info.get("max_joint_error", self.config.max_joint_error)
-            critic.append(jnp.stack([lag, joint_err, tolerance]))
-        critic = [c.astype(jnp.float32) for c in critic]
-        return {"state": state, "critic": jnp.nan_to_num(jnp.concatenate(critic), posinf=0.0, neginf=0.0)}
+            critic.append(termination)
+        return {"state": state, "critic": jnp.concatenate([c.astype(jnp.float32) for c in critic])}
 
     def joint_errors(self, data, phase=None) -> jax.Array:
         """Angle minus reference angle of the tracked leg joints (`reference.joint_names`, rad): what
@@ -605,7 +607,8 @@ class GaitEnv(Env):
         terms, joint_err = self.reward_terms(data, state.pipeline_state.act)
         reward = reward_lib.combine(cfg.reward, terms)
         fell = data.qpos[2] < cfg.min_pelvis_height
-        off = joint_err > state.info.get("max_joint_error", cfg.max_joint_error)
+        tolerance = state.info.get("max_joint_error", cfg.max_joint_error)
+        off = joint_err > tolerance
         lag = cfg.target_speed * (data.time - state.info["start_time"]) - data.qpos[0]
         lag_off = jnp.zeros((), bool)
         if cfg.max_pelvis_lag is not None:
@@ -614,7 +617,7 @@ class GaitEnv(Env):
         done = fell | off | nan
         reward = jnp.where(nan, 0.0, reward)
         exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())
-        obs = self._observation(data, exo_cmd, state.info, joint_err)
+        obs = self._observation(data, exo_cmd, jnp.stack([lag, joint_err, jnp.asarray(tolerance, lag.dtype)]))
         metrics = {f"reward/{k}": jnp.where(nan, 0.0, v) for k, v in terms.items()}
         metrics.update(
             nan=nan.astype(jnp.float32),

@@ -558,14 +558,13 @@ def widen_inputs(params: Mapping, normalizer, source_layout: Mapping, layout: Ma
             first["kernel"])
         mlp = {**tree["params"]["mlp"], "hidden_0": first}
         params[name] = {**tree, "params": {**tree["params"], "mlp": mlp}}
-    count = _count(normalizer)
-    fields = {"mean": 0.0, "std": 1.0, "summed_variance": None}  # variance = summed / count: std 1
+    fills = {"mean": 0.0, "std": 1.0, "summed_variance": _count(normalizer)}  # variance = summed / count
     widened = {}
-    for field, fill in fields.items():
+    for field, fill in fills.items():
         values = dict(getattr(normalizer, field))
         for key, (rows, size) in index.items():
             old = jnp.asarray(values[key])
-            values[key] = jnp.full((size,), count if fill is None else fill, old.dtype).at[rows].set(old)
+            values[key] = jnp.full((size,), fill, old.dtype).at[rows].set(old)
         widened[field] = values
     return params, normalizer.replace(**widened), added
 

@@ -557,7 +557,7 @@ def _transfer(run: RunConfig, env: Env, log: Callable[[str], None]):
     normalizer, released = ppo.release_constant_features(source.normalizer)
     params = {name: source.params[name] for name in shared}
     widened = ""
-    if hasattr(env, "observation_layout") and isinstance(source.run_config.env, EnvConfig):
+    if hasattr(env, "observation_layout"):
         # Another critic_obs or observe_heading: inputs mapped by name, new ones with zero weights.
         obs_keys = {name: run.ppo.policy_obs_key for name in shared if name != networks.CRITIC}
         obs_keys[networks.CRITIC] = run.ppo.value_obs_key

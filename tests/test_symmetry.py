@@ -235,9 +235,7 @@ def test_env_observation_commutes_with_the_mirror(env, mirror):
     @jax.jit
     def observe(qpos, qvel, act, time):
         data = sym_env.make_data().replace(qpos=qpos, qvel=qvel, act=act, time=time)
-        info = {"start_time": time}  # read only by critic_obs="termination"
-        obs = sym_env._observation(mjx.forward(sym_env.sys, data), jnp.zeros(()), info, jnp.zeros(()))
-        return obs["state"]
+        return sym_env._observation(mjx.forward(sym_env.sys, data), jnp.zeros(()))["state"]
 
     qpos, qvel, act, _ = _gait_state(env, 0.3, seed=2)
     qpos[2] -= 0.01  # into the floor: both toes touch it, with different forces
