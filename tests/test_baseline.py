@@ -66,8 +66,6 @@ ANYADAPT_260 = RESULTS / "curriculum" / "anyadapt_260"
 
 @pytest.mark.parametrize("run_dir", [ANYADAPT, ANYADAPT_260], ids=["anyadapt", "anyadapt_260"])
 def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(run_dir):
-    from mjx_gait import _cli, train
-
     if not run_dir.is_dir():
         pytest.skip("no committed curriculum run")
     stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
@@ -84,30 +82,84 @@ def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(
     assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
     total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
     assert total < 5 * 2**20
-    # The next GPU period resumes it with gaps.json's `anyadapt` (scripts/device_sweep.sh adds --resume):
-    # that command line must build the stored config, or the resume is refused after the install.
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())["anyadapt"]
-    # impl: the GPU machine's default (warp); this host's would be jax.
-    args = _cli.train_parser().parse_args([*argv, "--impl", "warp", "--output-dir", "unused", "--resume"])
-    steps = train.CLI_DEFAULT_STEPS.get(args.preset)
-    requested = train._make_run_config(args, train._ppo_config(args, steps), "baseline", 1.0, False,
-                                       args.init_checkpoint)
-    stored_config = json.loads((run_dir / "run_config.json").read_text())
-    assert config_lib.resume_differences(stored_config, requested) == []
+    # The next GPU period resumes it with gaps.json's `anyadapt` (scripts/device_sweep.sh adds --resume).
+    assert _resume_differences("anyadapt", run_dir) == []
+
+
+def _gaps_variant(name):
+    return json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())[name]
+
+
+def _run_config(argv):
+    from mjx_gait import _cli, train
+
+    args = _cli.train_parser().parse_args(argv)
+    return train._make_run_config(args, train._ppo_config(args, train.CLI_DEFAULT_STEPS.get(args.preset)),
+                                  "baseline", 1.0, False, args.init_checkpoint)
+
+
+def _resume_differences(variant, run_dir):
+    """What a resume of run_dir with gaps.json's command line would refuse (it must build the stored
+    config, or the GPU period's resume fails after the install); impl: the GPU machine's default (warp)."""
+    requested = _run_config([*_gaps_variant(variant), "--impl", "warp", "--output-dir", "unused", "--resume"])
+    return config_lib.resume_differences(json.loads((run_dir / "run_config.json").read_text()), requested)
+
+
+# The baseline under the mirror-symmetry loss, the best evaluated policy (results/NOTES.md, 2026-12-21).
+MIRROR = RESULTS / "curriculum" / "mirror003"
+
+
+@pytest.mark.skipif(not MIRROR.is_dir(), reason="no committed mirror run")
+def test_the_committed_mirror_run_restores_and_its_sweep_variant_resumes_it():
+    stored = checkpoint.restore_networks(MIRROR)  # verifies the stored checksums
+    run = stored.run_config
+    baseline = checkpoint.restore_networks(BASELINE)
+    assert run.init_checkpoint.endswith(f"baseline/checkpoints/{baseline.metadata['iteration']}")
+    assert run.ppo.mirror_coef == 0.03 and run.ppo.desired_kl == 0.01 and run.env.termination == "rms"
+    rows = checkpoint.read_progress(MIRROR)
+    assert rows[-1]["iteration"] == stored.metadata["iteration"]
+    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
+    assert "loss/mirror/human" in rows[-1]
+    # The loss did its work: the mirror term fell to under a fifth of where it started.
+    assert rows[-1]["loss/mirror/human"] < 0.2 * rows[0]["loss/mirror/human"]
+    total = sum(p.stat().st_size for p in (MIRROR / "checkpoints").rglob("*") if p.is_file())
+    assert total < 5 * 2**20
+    assert _resume_differences("mirror003", MIRROR) == []
+
+
+@pytest.mark.parametrize("variant,source", [("adaptmirror", ANYADAPT), ("mirroradapt", MIRROR)])
+def test_the_next_periods_variants_start_from_the_committed_runs(variant, source):
+    """gaps.json's `adaptmirror` (the curriculum run plus the mirror loss) and `mirroradapt` (the mirror
+    run plus the per-joint curriculum) build from the committed runs, with the source's networks."""
+    from mjx_gait import train
+    from mjx_gait.env import GaitEnv
+
+    if not source.is_dir():
+        pytest.skip("no committed source run")
+    argv = _gaps_variant(variant)
+    argv[argv.index("--init-checkpoint") + 1] = str(source)
+    run = _run_config([*argv, "--output-dir", "unused"])
+    assert run.ppo.mirror_coef == 0.03 and run.env.termination == "any" and run.env.max_joint_error == 0.6
+    # mirroradapt starts its curriculum at 1.2 rad; adaptmirror keeps the tolerance its source reached.
+    assert run.env.max_joint_error_start == (1.2 if variant == "mirroradapt" else None)
+    messages = []
+    params, normalizer = train._transfer(run, GaitEnv(run.env), messages.append)
+    stored = checkpoint.restore_networks(source)
+    for net in ("human", "critic"):  # tree.map also checks that the structures match
+        jax.tree.map(np.testing.assert_array_equal, params[net], stored.params[net])
+    jax.tree.map(np.testing.assert_array_equal, normalizer.mean, stored.normalizer.mean)
 
 
 @pytest.mark.skipif(not ANYADAPT.is_dir(), reason="no committed curriculum run")
 def test_the_lag_critic_variant_starts_from_the_curriculum_run_computing_what_it_did():
     """gaps.json's `lagcritic` widens the committed run's critic by the termination inputs: at its start
     the actor is the source's and the critic gives the source's values, whatever the new inputs hold."""
-    from mjx_gait import _cli, train
+    from mjx_gait import train
     from mjx_gait.env import GaitEnv
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())["lagcritic"]
+    argv = _gaps_variant("lagcritic")
     argv[argv.index("--init-checkpoint") + 1] = str(ANYADAPT)
-    args = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
-    run = train._make_run_config(args, train._ppo_config(args, train.CLI_DEFAULT_STEPS.get(args.preset)),
-                                 "baseline", 1.0, False, args.init_checkpoint)
+    run = _run_config([*argv, "--output-dir", "unused"])
     assert run.env.critic_obs == "termination"
     env = GaitEnv(run.env)
     messages = []
