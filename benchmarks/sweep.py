@@ -78,6 +78,8 @@ def load_variants(path: str | os.PathLike) -> dict[str, list[str]]:
 def train_command(name: str, argv: list[str], root: Path, args) -> list[str]:
     command = [sys.executable, "-m", "mjx_gait.train", *argv, "--output-dir", str(root / name),
                "--no-progress", "--checkpoint-every", str(args.checkpoint_every), "--keep-checkpoints", "1"]
+    if args.keep_every:
+        command += ["--keep-every", str(args.keep_every)]
     if (root / name).exists():
         command.append("--resume")
     if args.steps is not None:
@@ -103,6 +105,9 @@ def select_variants(variants: dict[str, list[str]], only: str | None, path) -> d
 
 
 def run(args) -> int:
+    if args.keep_every < 0 or (args.keep_every and args.keep_every % args.checkpoint_every):
+        raise SystemExit(f"sweep: --keep-every {args.keep_every}: must be 0 or a positive multiple of "
+                         f"--checkpoint-every ({args.checkpoint_every})")
     variants = select_variants(load_variants(args.variants), args.only, args.variants)
     root = Path(args.root)
     root.mkdir(parents=True, exist_ok=True)
@@ -319,6 +324,9 @@ def main(argv=None) -> int:
     p_run.add_argument("--only", default=None,
                        help="comma-separated variant names: run only these (a short GPU window)")
     p_run.add_argument("--checkpoint-every", type=int, default=20)
+    p_run.add_argument("--keep-every", type=int, default=100,
+                       help="also keep every checkpoint at a multiple of this many iterations, for "
+                       "`benchmarks.trajectory` (0: only the latest)")
     p_col = sub.add_parser("collect", help="copy the curves into benchmarks/results/sweeps and plot them")
     p_col.add_argument("--root", required=True)
     p_col.add_argument("--name", default="sweep")

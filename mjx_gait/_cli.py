@@ -305,6 +305,14 @@ def train_parser() -> argparse.ArgumentParser:
         help="how many of the latest checkpoints are kept (default: %(default)s)",
     )
     output.add_argument(
+        "--keep-every",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="also keep every checkpoint whose iteration is a multiple of N (a multiple of "
+        "--checkpoint-every), to evaluate the run's trajectory afterwards",
+    )
+    output.add_argument(
         "--resume",
         action="store_true",
         help="continue the run in --output-dir from its last checkpoint (its config must match; --steps may "

@@ -90,10 +90,12 @@ def is_run_dir(path: str | os.PathLike) -> bool:
     return (path / RUN_CONFIG).is_file() or (path / CHECKPOINTS).is_dir()
 
 
-def _manager(directory: Path, keep: int | None = None, read_only: bool = False) -> ocp.CheckpointManager:
+def _manager(directory: Path, keep: int | None = None, read_only: bool = False,
+             keep_every: int | None = None) -> ocp.CheckpointManager:
     _quiet_read_only_warnings()
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep,
+        keep_period=keep_every,
         create=not read_only,
         read_only=read_only,
         # Synchronous: the state is small next to an iteration, and a save is complete when save() returns.
@@ -107,9 +109,10 @@ def _manager(directory: Path, keep: int | None = None, read_only: bool = False) 
 class Checkpointer:
     """Saves and restores `ppo.TrainState`s plus their config in `RUN/checkpoints/<iteration>`."""
 
-    def __init__(self, run_dir: str | os.PathLike, keep: int = 3):
+    def __init__(self, run_dir: str | os.PathLike, keep: int = 3, keep_every: int | None = None):
+        """Keeps the `keep` latest steps and, with `keep_every`, every step that is a multiple of it."""
         self.directory = Path(run_dir).absolute() / CHECKPOINTS
-        self._manager = _manager(self.directory, keep=keep)
+        self._manager = _manager(self.directory, keep=keep, keep_every=keep_every)
 
     def latest_step(self) -> int | None:
         return self._manager.latest_step()

@@ -38,6 +38,7 @@ RESUMABLE_FIELDS = (
     "init_checkpoint",
     "checkpoint_every",
     "keep_checkpoints",
+    "keep_every",
     "checkpoint_env_state",
     # Initialization only: a resumed run keeps the networks it trained.
     "ppo.network.log_std_init",
@@ -96,6 +97,10 @@ class RunConfig:
     """Iterations between checkpoints (one is always written at the end)."""
     keep_checkpoints: int = 3
     """How many of the latest checkpoints are kept."""
+    keep_every: int | None = None
+    """Also keep every checkpoint whose iteration is a multiple of this (a multiple of `checkpoint_every`),
+    so that a run's trajectory can be evaluated afterwards: a curve that rises does not say the gait got
+    better, and the gait of one checkpoint can differ much from the next's."""
     checkpoint_env_state: bool = False
     """Full checkpoints, with the batched env state, for an exact resume on the same machine (a 4096-env
     GPU run's env state is about 240 MB). Default: compact ones (networks, optimizer, normalizer,
@@ -112,6 +117,11 @@ class RunConfig:
             value = getattr(self, name)
             ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
             _require(ok, f"{name}={value!r}; must be an int >= {low}")
+        every = self.keep_every
+        _require(every is None or (isinstance(every, int) and not isinstance(every, bool) and every >= 1
+                                   and every % self.checkpoint_every == 0),
+                 f"keep_every={every!r}; must be None or a positive multiple of checkpoint_every "
+                 f"({self.checkpoint_every}), the iterations at which checkpoints are written")
         _require(isinstance(self.checkpoint_env_state, bool),
                  f"checkpoint_env_state={self.checkpoint_env_state!r}; must be true or false")
         alpha = self.env.alpha_value

@@ -478,12 +478,43 @@ def write_directions(values: Mapping[Condition, Mapping[str, float]], out_dir) -
     return path
 
 
+# Issue 12's bar for the walking baseline (alpha 1): (criterion, target range, scale of one unit of
+# shortfall). The scale makes shortfalls comparable: 5 points of falls, 0.1 m/s, 1 point of toe-off,
+# 10 points of SI, 0.05 of r.
+BASELINE_CRITERIA = (
+    ("fall rate", (0.0, 0.05), 0.05),
+    ("speed", (1.0, 1.4), 0.1),
+    *((f"toe-off {leg}", (55.0, 62.0), 1.0) for leg in LEGS),
+    *((f"|SI| {joint}", (0.0, 10.0), 10.0) for joint in JOINTS),
+    *((f"r {joint}", (0.95, 1.0), 0.05) for joint in JOINTS),
+)
+
+
+def baseline_criteria(result: ConditionResult, fall_rate: float) -> list[dict[str, Any]]:
+    """Issue 12's criteria for one evaluation (fall rate 0-1, toe-off and SI in %): per criterion its
+    value, target, whether it is met, and the shortfall outside the target in units of its scale (0 when
+    met; NaN values, e.g. no valid env, count as unmet with an infinite shortfall)."""
+    m = result.metrics
+    values = [fall_rate, np.nan if result.speed is None else result.speed,
+              *(m["toe_off_pct"][i] for i in range(len(LEGS))),
+              *(abs(100 * m["rom_si"][j]) for j in range(len(JOINTS))),
+              *(m["corr"][j] for j in range(len(JOINTS)))]
+    rows = []
+    for (name, (low, high), scale), value in zip(BASELINE_CRITERIA, values, strict=True):
+        value = float(value)
+        gap = np.inf if not np.isfinite(value) else max(low - value, value - high, 0.0) / scale
+        rows.append(dict(criterion=name, value=value, target=[low, high], met=gap == 0.0, shortfall=gap))
+    return rows
+
+
 __all__ = [
+    "BASELINE_CRITERIA",
     "EXO_DIRECTIONS",
     "METRIC_FIELDS",
     "WEAKNESS_DIRECTIONS",
     "ConditionResult",
     "as_list",
+    "baseline_criteria",
     "check_directions",
     "direction_values",
     "condition_result",

@@ -291,7 +291,7 @@ def train_stage(
         # Inputs (transfer source included) are checked before anything is written.
         state = _initial_state(run, env, init_fn, log)
     prepare_run_dir(run_dir, run, resume=resume, overwrite=overwrite)
-    checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints)
+    checkpointer = checkpoint.Checkpointer(run_dir, keep=run.keep_checkpoints, keep_every=run.keep_every)
     try:
         if metadata is not None:
             key = jax.random.PRNGKey(run.seed)
@@ -739,6 +739,7 @@ def _make_run_config(args, ppo_config, stage, alpha, exo, init_checkpoint) -> Ru
             init_checkpoint=init_checkpoint,
             checkpoint_every=args.checkpoint_every,
             keep_checkpoints=args.keep_checkpoints,
+            keep_every=args.keep_every,
             checkpoint_env_state=args.full_checkpoints,
         )
     except ValueError as exc:

@@ -141,7 +141,8 @@ def train_members(
         ]:
             log(f"{d}: deleting checkpoint {later}, which not every member reached; it is trained again")
             shutil.rmtree(d / checkpoint.CHECKPOINTS / str(later))
-    checkpointers = [checkpoint.Checkpointer(d, keep=run.keep_checkpoints) for d in dirs]
+    checkpointers = [checkpoint.Checkpointer(d, keep=run.keep_checkpoints, keep_every=run.keep_every)
+                     for d in dirs]
     last_saved: list[Path | None] = [None] * len(flat)
     try:
         wall_before = 0.0

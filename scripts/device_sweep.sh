@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # A sweep that outlives the GPU machine's 10-minute commands: `start` launches it once under setsid (it
 # compiles once per machine); each `follow` call waits up to SECONDS while it runs, then packs every
-# variant's run config, progress.csv and latest compact checkpoint into $OUT/<variant>.tgz (a file each,
-# as the machine returns at most 8 files), plus the logs.
+# variant's run config, progress.csv and kept compact checkpoints (the latest and the sweep's --keep-every
+# milestones) into $OUT/<variant>.tgz (a file each, as the machine returns at most 8 files), plus the logs.
 #   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args, e.g. --only anyadapt]
 #   scripts/device_sweep.sh follow SECONDS
 #   scripts/device_sweep.sh evaluate [SECONDS]   (after the sweep: $OUT/eval_<variant>.tgz, 32 envs each)
@@ -29,10 +29,11 @@ snapshot() {
     name=$(basename "$run")
     [ -f "$run/run_config.json" ] || continue
     for attempt in 1 2 3; do
-      step=$(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+      # Every kept step: the latest and the --keep-every milestones (about 0.3 MB each, packed).
+      steps=$(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n)
       files=("$name/run_config.json")
       [ -f "$run/progress.csv" ] && files+=("$name/progress.csv")
-      [ -n "$step" ] && files+=("$name/checkpoints/$step")
+      for step in $steps; do files+=("$name/checkpoints/$step"); done
       tar czf "$OUT/$name.tgz" -C "$ROOT" "${files[@]}" 2>/dev/null && break
       sleep 3  # a save was renaming or removing a step folder
     done

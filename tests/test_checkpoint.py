@@ -135,6 +135,19 @@ def test_resume_rejects_another_config_naming_the_fields(runs, tmp_path):
     assert "checkpoint_every" not in message
 
 
+def test_milestones_are_kept_beside_the_latest_checkpoints(tmp_path):
+    # 4 iterations, a checkpoint after each, 1 latest kept plus every multiple of 3.
+    run = dataclasses.replace(COMPACT_RUN, checkpoint_every=1, keep_checkpoints=1, keep_every=3)
+    out = train.train_stage(run, tmp_path / "run", env=ToyReachEnv(exo=False), progress=False,
+                            log=lambda _: None)
+    assert checkpoint._steps(out.run_dir / checkpoint.CHECKPOINTS) == [3, 4]
+    # A resume may change it (bookkeeping), and a milestone must be a step that is written.
+    assert config_lib.resume_differences(config_lib.to_dict(run), COMPACT_RUN) == []
+    with pytest.raises(ValueError, match=r"keep_every=5; must be None or a positive multiple of "
+                                         r"checkpoint_every \(2\)"):
+        dataclasses.replace(COMPACT_RUN, keep_every=5)
+
+
 def test_a_run_saved_before_a_field_existed_resumes_at_its_default():
     stored = config_lib.to_dict(TOY_RUN)
     del stored["env"]["max_pelvis_lag"]  # as written before that field was added

@@ -421,6 +421,16 @@ def test_sweep_only_runs_the_named_variants_and_names_an_unknown_one(tmp_path, m
     with pytest.raises(SystemExit, match="--only ',' names no variant; it holds a, b, c"):
         sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", ","])
     assert len(calls) == 3  # a refused call trains nothing
+    # Milestones for benchmarks.trajectory: every 100 iterations by default, 0 for none, and only where
+    # checkpoints are written.
+    assert calls[0][calls[0].index("--keep-every") + 1] == "100"
+    assert sweep.main(["run", "--variants", str(variants), "--root", str(root), "--only", "b",
+                       "--keep-every", "0"]) == 0
+    assert "--keep-every" not in calls[-1]
+    with pytest.raises(SystemExit, match=r"--keep-every 30: must be 0 or a positive multiple of "
+                                         r"--checkpoint-every \(20\)"):
+        sweep.main(["run", "--variants", str(variants), "--root", str(root), "--keep-every", "30"])
+    assert len(calls) == 4
 
 
 def test_sweep_summary_is_the_mean_of_the_last_ten_iterations_with_dashes_for_missing_columns(tmp_path):

@@ -99,3 +99,22 @@ def test_evaluate_runs_issue_12s_evaluation_on_each_checkpointed_run_and_packs_i
     assert not (tmp_path / "out" / "eval_broken.tgz").exists()
     assert "walks: | 100% | ours (2/2 envs) | speed 7 |" in result.stdout
     assert "broken: evaluation failed" in result.stdout
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="bash script")
+def test_follow_packs_every_kept_checkpoint_of_a_run(tmp_path):
+    # The latest and the --keep-every milestones, for benchmarks.trajectory on this side.
+    run = tmp_path / "root" / "v"
+    for step in (100, 200, 251):
+        (run / "checkpoints" / str(step)).mkdir(parents=True)
+        (run / "checkpoints" / str(step) / "params").write_text(str(step))
+    (run / "checkpoints" / "251.orbax-checkpoint-tmp").mkdir()  # a save in progress: not a step
+    (run / "run_config.json").write_text("{}")
+    (run / "progress.csv").write_text("iteration\n251\n")
+
+    result = _run(tmp_path, "follow", "0")
+
+    assert result.returncode == 0, result.stderr
+    assert _members(tmp_path / "out" / "v.tgz") == [
+        "v/checkpoints/100/params", "v/checkpoints/200/params", "v/checkpoints/251/params",
+        "v/progress.csv", "v/run_config.json"]

@@ -1,0 +1,121 @@
+"""Issue 12's criteria (results.baseline_criteria) and benchmarks.trajectory's choice along a run."""
+
+import dataclasses
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_gait import results
+
+ROOT = Path(__file__).resolve().parents[1]
+MIRROR = ROOT / "results" / "curriculum" / "mirror003"
+EVAL_CPU = ROOT / "results" / "curriculum" / "mirror003_eval_cpu" / "results.json"
+
+
+def _committed():
+    """The committed CPU evaluation of mirror003 (its ConditionResult and fall rate)."""
+    data = json.loads(EVAL_CPU.read_text())["conditions"][0]
+    return results.ConditionResult.from_dict(data), data["fall_rate"]
+
+
+@pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
+def test_criteria_of_the_committed_evaluation_by_hand():
+    result, fall_rate = _committed()
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert list(rows) == ["fall rate", "speed", "toe-off left", "toe-off right", "|SI| hip", "|SI| knee",
+                          "|SI| ankle", "r hip", "r knee", "r ankle"]
+    m = result.metrics
+    # table1.md of the same evaluation: toe-off 59.5 / 59.8, SI ankle -9.6, knee +13.5, hip -1.2 %,
+    # r 0.905 / 0.879 / 0.997 (ankle, knee, hip), 1.33 m/s, no falls.
+    assert rows["fall rate"]["value"] == 0.0 and rows["fall rate"]["met"]
+    assert round(rows["speed"]["value"], 2) == 1.33 and rows["speed"]["met"]
+    assert round(rows["toe-off left"]["value"], 1) == 59.5
+    assert round(rows["toe-off right"]["value"], 1) == 59.8
+    assert round(rows["|SI| knee"]["value"], 1) == 13.5 and not rows["|SI| knee"]["met"]
+    assert rows["|SI| knee"]["shortfall"] == pytest.approx((100 * abs(m["rom_si"][1]) - 10) / 10)
+    assert round(rows["|SI| ankle"]["value"], 1) == 9.6 and rows["|SI| ankle"]["met"]
+    assert rows["|SI| hip"]["met"] and rows["r hip"]["met"]
+    assert rows["r knee"]["shortfall"] == pytest.approx((0.95 - m["corr"][1]) / 0.05)
+    assert round(rows["r ankle"]["value"], 3) == 0.905 and not rows["r ankle"]["met"]
+    from benchmarks import trajectory
+
+    met, shortfall = trajectory.score(list(rows.values()))
+    assert met == 7
+    assert shortfall == pytest.approx(rows["|SI| knee"]["shortfall"] + rows["r knee"]["shortfall"]
+                                      + rows["r ankle"]["shortfall"])
+
+
+@pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
+def test_criteria_on_either_side_of_a_target_and_without_a_measurement():
+    result, _ = _committed()
+    result.metrics["toe_off_pct"] = np.array([54.0, 63.5])  # 1 point under, 1.5 over 55-62
+    result = dataclasses.replace(result, speed=None)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, 0.0625)}
+    assert rows["toe-off left"]["shortfall"] == pytest.approx(1.0)
+    assert rows["toe-off right"]["shortfall"] == pytest.approx(1.5)
+    assert rows["fall rate"]["shortfall"] == pytest.approx(0.0125 / 0.05) and not rows["fall rate"]["met"]
+    assert math.isnan(rows["speed"]["value"]) and rows["speed"]["shortfall"] == math.inf
+    assert not rows["speed"]["met"]
+
+
+def test_best_is_most_criteria_met_then_smallest_shortfall_then_earliest():
+    from benchmarks import trajectory
+
+    entries = [dict(iteration=100, met=6, shortfall=0.5), dict(iteration=200, met=7, shortfall=3.0),
+               dict(iteration=300, met=7, shortfall=1.0), dict(iteration=400, met=7, shortfall=1.0)]
+    assert trajectory.best(entries)["iteration"] == 300
+
+
+@pytest.mark.skipif(not (MIRROR.is_dir() and EVAL_CPU.is_file()), reason="no committed run")
+def test_trajectory_scores_each_kept_checkpoint_and_names_missing_ones(tmp_path, monkeypatch):
+    """Over a run with two kept steps (copies of the committed checkpoint), with a stand-in evaluation
+    that makes step 251 walk slower: each is scored, the best chosen, the files written."""
+    from benchmarks import trajectory
+    from mjx_gait import evaluate
+
+    run = tmp_path / "run"
+    shutil.copytree(MIRROR, run)
+    shutil.copytree(run / "checkpoints" / "251", run / "checkpoints" / "100")
+    result, _ = _committed()
+    seen = []
+
+    class _Timing:
+        compile_s, run_s = 1.0, 2.0
+
+    def fake_evaluate(policy, env, n_envs, seconds, seed=0, source=""):
+        seen.append((source, n_envs, seconds, env.config.impl))
+        res = dataclasses.replace(result, speed=0.7) if source.endswith("@251") else result
+        condition = type("C", (), {"result": res, "fall_rate": 0.0})()
+        return type("E", (), {"conditions": [condition], "timing": _Timing()})()
+
+    monkeypatch.setattr(evaluate, "evaluate", fake_evaluate)
+    assert trajectory.main([str(run), "--n-envs", "3", "--seconds", "5", "--impl", "jax",
+                            "--out", str(tmp_path / "out")]) == 0
+    assert seen == [(f"{run}@100", 3, 5.0, "jax"), (f"{run}@251", 3, 5.0, "jax")]
+    out = json.loads((tmp_path / "out" / "trajectory.json").read_text())
+    assert [(e["iteration"], e["met"]) for e in out["entries"]] == [(100, 7), (251, 6)]
+    assert out["best"] == 100
+    assert out["entries"][1]["criteria"][1]["shortfall"] == pytest.approx(3.0)  # 0.3 m/s under 1.0
+    table = (tmp_path / "out" / "trajectory.md").read_text()
+    assert "| 251 | 16.4M | 6/10 |" in table and "*0.70*" in table and "\\|SI\\| knee" in table
+    with pytest.raises(SystemExit):
+        trajectory.main([str(run), "--steps", "100,150"])
+    assert len(seen) == 2
+
+
+def test_trajectory_refuses_bad_arguments_naming_them(tmp_path, capsys):
+    from benchmarks import trajectory
+
+    for argv, message in [
+        ([str(tmp_path / "none")], "no such folder"),
+        ([str(tmp_path), "--seconds", "2"], "--seconds 2.0: need >= 1 env and more than the 2 s"),
+        ([str(tmp_path), "--steps", "1,x"], "'1,x': expected iterations like 100,200"),
+        ([str(tmp_path)], "no checkpoints in"),
+    ]:
+        with pytest.raises(SystemExit):
+            trajectory.main(argv)
+        assert message in capsys.readouterr().err
