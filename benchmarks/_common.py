@@ -359,3 +359,11 @@ def finish(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argpa
     if args.steps < 1 or args.warmup < 0:
         parser.error("--steps must be >= 1 and --warmup >= 0")
     return args
+
+
+def write_report(folder, stem: str, result, text: str) -> None:
+    """A diagnostic's report: `<stem>.json` (the result) and `<stem>.md` (its table) in `folder`."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
+    (folder / f"{stem}.md").write_text(text)

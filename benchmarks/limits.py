@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import _common
+
 
 def shift_head(params: dict, delta: float, agent: str = "human") -> dict:
     """`params` with `delta` added to `agent`'s action-head bias (the pre-tanh mean of every action)."""
@@ -296,12 +298,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     text = markdown(result)
     print(text)
     if args.out:
-        folder = Path(args.out)
-        folder.mkdir(parents=True, exist_ok=True)
         stem = "limits" if args.checkpoint else "limits_" + args.variant.rpartition(":")[2]
         stem += f"_shift{args.shift:+g}" if args.shift else ""
-        (folder / f"{stem}.json").write_text(json.dumps(result, indent=1))
-        (folder / f"{stem}.md").write_text(text)
+        _common.write_report(args.out, stem, result, text)
     return result
 
 

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks import _common
 
 RULES = ("any", "rms")
 
@@ -203,11 +204,8 @@ def main(argv=None) -> int:
     text = markdown(summary, args.checkpoint + (" (stochastic actions)" if args.stochastic else ""))
     print(text)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         stem = "termination_stochastic" if args.stochastic else "termination"
-        (out / f"{stem}.json").write_text(json.dumps(summary, indent=1) + "\n")
-        (out / f"{stem}.md").write_text(text)
+        _common.write_report(args.out, stem, summary, text)
     return 0
 
 

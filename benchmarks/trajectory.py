@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
+
+from benchmarks import _common
 
 
 def score(rows: list[dict]) -> tuple[int, float]:
@@ -127,10 +128,7 @@ def main(argv=None) -> int:
     text = markdown(result)
     print(text)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "trajectory.json").write_text(json.dumps(evaluate._json_safe(result), indent=1) + "\n")
-        (out / "trajectory.md").write_text(text)
+        _common.write_report(args.out, "trajectory", evaluate._json_safe(result), text)
     return 0
 
 

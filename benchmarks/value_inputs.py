@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks import _common
 
 TERMINATION_INPUTS = ("pelvis lag", "rule error", "tolerance")
 
@@ -168,10 +169,7 @@ def main(argv=None) -> int:
     text = markdown(result)
     print(text)
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "value_inputs.json").write_text(json.dumps(result, indent=1) + "\n")
-        (out / "value_inputs.md").write_text(text)
+        _common.write_report(args.out, "value_inputs", result, text)
     return 0
 
 

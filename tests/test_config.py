@@ -65,6 +65,7 @@ def test_old_layout_is_read_with_identical_values(old):
     defaults["ppo.network.agent_log_std_init"] = {}
     defaults.update({"ppo.desired_kl": None, "ppo.min_learning_rate": 1e-5, "ppo.max_learning_rate": 1e-2})
     defaults["ppo.mirror_coef"] = 0.0
+    defaults["keep_every"] = None
     assert added <= set(defaults) and all(flat[name] == defaults[name] for name in added)
     # Today's layout passes through unchanged and round-trips.
     assert config.migrate(new) == new
