@@ -14,11 +14,12 @@ from mjx_gait import results
 ROOT = Path(__file__).resolve().parents[1]
 MIRROR = ROOT / "results" / "curriculum" / "mirror003"
 EVAL_CPU = ROOT / "results" / "curriculum" / "mirror003_eval_cpu" / "results.json"
+ANYADAPT_CPU = ROOT / "results" / "curriculum" / "anyadapt_eval_cpu" / "results.json"
 
 
-def _committed():
-    """The committed CPU evaluation of mirror003 (its ConditionResult and fall rate)."""
-    data = json.loads(EVAL_CPU.read_text())["conditions"][0]
+def _committed(path=EVAL_CPU):
+    """A committed CPU evaluation (mirror003's by default): its ConditionResult and fall rate."""
+    data = json.loads(path.read_text())["conditions"][0]
     return results.ConditionResult.from_dict(data), data["fall_rate"]
 
 
@@ -47,6 +48,28 @@ def test_criteria_of_the_committed_evaluation_by_hand():
     assert met == 7
     assert shortfall == pytest.approx(rows["|SI| knee"]["shortfall"] + rows["r knee"]["shortfall"]
                                       + rows["r ankle"]["shortfall"])
+
+
+@pytest.mark.skipif(not ANYADAPT_CPU.is_file(), reason="no committed evaluation")
+def test_criteria_of_a_gait_short_of_the_other_side_by_hand():
+    # anyadapt 1299's table1.md: toe-off 60.3 / 50.5 (right short of 55), SI hip +22.0 (over 10), knee
+    # -7.0, ankle +4.4 %, r 0.896 / 0.834 / 0.806 (hip, knee, ankle), 1.20 m/s, no falls.
+    result, fall_rate = _committed(ANYADAPT_CPU)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert [c for c, r in rows.items() if r["met"]] == ["fall rate", "speed", "toe-off left", "|SI| knee",
+                                                          "|SI| ankle"]
+    assert rows["toe-off right"]["shortfall"] == pytest.approx(55.0 - 50.544, abs=1e-3)
+    assert rows["|SI| hip"]["shortfall"] == pytest.approx((21.961 - 10) / 10, abs=1e-3)
+    assert rows["r ankle"]["shortfall"] == pytest.approx((0.95 - 0.8059) / 0.05, abs=1e-3)
+    from benchmarks import trajectory
+
+    met, shortfall = trajectory.score(list(rows.values()))
+    assert met == 5 and shortfall == pytest.approx(4.456 + 1.196 + 1.076 + 2.323 + 2.882, abs=5e-3)
+    # Against mirror003's evaluation (7 met), the choice is mirror003 whatever the order.
+    mirror = trajectory.score(results.baseline_criteria(*_committed()))
+    entries = [dict(iteration=1, met=met, shortfall=shortfall), dict(iteration=2, met=mirror[0],
+                                                                      shortfall=mirror[1])]
+    assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 2
 
 
 @pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
