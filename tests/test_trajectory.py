@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MIRROR = ROOT / "results" / "curriculum" / "mirror003"
 EVAL_CPU = ROOT / "results" / "curriculum" / "mirror003_eval_cpu" / "results.json"
 ANYADAPT_CPU = ROOT / "results" / "curriculum" / "anyadapt_eval_cpu" / "results.json"
+MIRRORADAPT_CPU = ROOT / "results" / "curriculum" / "mirroradapt_eval_cpu" / "results.json"
 
 
 def _committed(path=EVAL_CPU):
@@ -69,6 +70,26 @@ def test_criteria_of_a_gait_short_of_the_other_side_by_hand():
     mirror = trajectory.score(results.baseline_criteria(*_committed()))
     entries = [dict(iteration=1, met=met, shortfall=shortfall), dict(iteration=2, met=mirror[0],
                                                                       shortfall=mirror[1])]
+    assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 2
+
+
+@pytest.mark.skipif(not MIRRORADAPT_CPU.is_file(), reason="no committed evaluation")
+def test_criteria_of_the_best_evaluation_yet_by_hand():
+    # mirroradapt 342's table1.md: toe-off 58.1 / 57.7, SI hip -1.6, knee +12.0, ankle -2.5 %, r 0.993 /
+    # 0.974 / 0.897 (hip, knee, ankle), 1.27 m/s, no falls: only the knee's SI and the ankle's r short.
+    result, fall_rate = _committed(MIRRORADAPT_CPU)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert [c for c, r in rows.items() if not r["met"]] == ["|SI| knee", "r ankle"]
+    assert rows["|SI| knee"]["shortfall"] == pytest.approx((11.989 - 10) / 10, abs=1e-3)
+    assert rows["r ankle"]["shortfall"] == pytest.approx((0.95 - 0.8972) / 0.05, abs=1e-3)
+    assert round(rows["r knee"]["value"], 3) == 0.974  # mirror003's was 0.879
+    from benchmarks import trajectory
+
+    met, shortfall = trajectory.score(list(rows.values()))
+    assert met == 8 and shortfall == pytest.approx(0.1989 + 1.0564, abs=1e-3)
+    mirror = trajectory.score(results.baseline_criteria(*_committed()))
+    entries = [dict(iteration=1, met=mirror[0], shortfall=mirror[1]), dict(iteration=2, met=met,
+                                                                          shortfall=shortfall)]
     assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 2
 
 
