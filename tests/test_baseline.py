@@ -129,16 +129,20 @@ def test_the_committed_mirror_run_restores_and_its_sweep_variant_resumes_it():
 
 # The mirror run under the per-joint curriculum (gaps.json's `mirroradapt`; results/NOTES.md, 2026-12-24).
 MIRRORADAPT = RESULTS / "curriculum" / "mirroradapt"
+# Its checkpoint 200, the best of its kept milestones (results/curriculum/mirroradapt_trajectory/).
+MIRRORADAPT_200 = RESULTS / "curriculum" / "mirroradapt_200"
 
 
-@pytest.mark.skipif(not MIRRORADAPT.is_dir(), reason="no committed mirroradapt run")
-def test_the_committed_mirroradapt_run_continues_the_mirror_run_and_resumes():
-    stored = checkpoint.restore_networks(MIRRORADAPT)  # verifies the stored checksums
+@pytest.mark.parametrize("run_dir", [MIRRORADAPT, MIRRORADAPT_200], ids=["latest", "200"])
+def test_the_committed_mirroradapt_run_continues_the_mirror_run_and_resumes(run_dir):
+    if not run_dir.is_dir():
+        pytest.skip("no committed mirroradapt run")
+    stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
     run = stored.run_config
     mirror = checkpoint.restore_networks(MIRROR)
     assert run.init_checkpoint.endswith(f"mirror003/checkpoints/{mirror.metadata['iteration']}")
     assert run.ppo.mirror_coef == 0.03 and run.env.termination == "any" and run.env.max_joint_error == 0.6
-    rows = checkpoint.read_progress(MIRRORADAPT)
+    rows = checkpoint.read_progress(run_dir)
     assert rows[-1]["iteration"] == stored.metadata["iteration"]
     assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
     # The curriculum tightened from its 1.2 rad start, and a resume goes on from where it stood.
@@ -146,11 +150,11 @@ def test_the_committed_mirroradapt_run_continues_the_mirror_run_and_resumes():
     tolerance = stored.metadata["schedule"]["max_joint_error"]
     assert 0.6 <= tolerance < 1.0
     assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02
-    total = sum(p.stat().st_size for p in (MIRRORADAPT / "checkpoints").rglob("*") if p.is_file())
+    total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
     assert total < 5 * 2**20
     # The next GPU period resumes it with gaps.json's `mirroradapt` (the folder copied to
     # /tmp/sweep/mirroradapt; scripts/device_sweep.sh adds --resume).
-    assert _resume_differences("mirroradapt", MIRRORADAPT) == []
+    assert _resume_differences("mirroradapt", run_dir) == []
 
 
 @pytest.mark.parametrize("variant,source", [("adaptmirror", ANYADAPT), ("mirroradapt", MIRROR)])

@@ -16,6 +16,7 @@ MIRROR = ROOT / "results" / "curriculum" / "mirror003"
 EVAL_CPU = ROOT / "results" / "curriculum" / "mirror003_eval_cpu" / "results.json"
 ANYADAPT_CPU = ROOT / "results" / "curriculum" / "anyadapt_eval_cpu" / "results.json"
 MIRRORADAPT_CPU = ROOT / "results" / "curriculum" / "mirroradapt_eval_cpu" / "results.json"
+MIRRORADAPT_200_CPU = ROOT / "results" / "curriculum" / "mirroradapt_200" / "eval_cpu" / "results.json"
 
 
 def _committed(path=EVAL_CPU):
@@ -91,6 +92,25 @@ def test_criteria_of_the_best_evaluation_yet_by_hand():
     entries = [dict(iteration=1, met=mirror[0], shortfall=mirror[1]), dict(iteration=2, met=met,
                                                                           shortfall=shortfall)]
     assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 2
+
+
+@pytest.mark.skipif(not (MIRRORADAPT_200_CPU.is_file() and MIRRORADAPT_CPU.is_file()),
+                    reason="no committed evaluation")
+def test_the_milestone_short_of_the_bar_by_the_knees_r_alone():
+    # mirroradapt 200's table1.md: toe-off 58.0 / 57.2, SI hip -0.2, knee -3.7, ankle +0.5 %, r 0.998 /
+    # 0.925 / 0.975 (hip, knee, ankle), 1.33 m/s, no falls.
+    result, fall_rate = _committed(MIRRORADAPT_200_CPU)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert [c for c, r in rows.items() if not r["met"]] == ["r knee"]
+    assert rows["r knee"]["shortfall"] == pytest.approx((0.95 - 0.9254) / 0.05, abs=1e-3)
+    from benchmarks import trajectory
+
+    met, shortfall = trajectory.score(list(rows.values()))
+    assert met == 9
+    latest = trajectory.score(results.baseline_criteria(*_committed(MIRRORADAPT_CPU)))
+    entries = [dict(iteration=200, met=met, shortfall=shortfall),
+               dict(iteration=342, met=latest[0], shortfall=latest[1])]
+    assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 200
 
 
 @pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
