@@ -64,26 +64,20 @@ ANYADAPT = RESULTS / "curriculum" / "anyadapt"  # the baseline, continued under 
 ANYADAPT_260 = RESULTS / "curriculum" / "anyadapt_260"
 
 
-@pytest.mark.parametrize("run_dir", [ANYADAPT, ANYADAPT_260], ids=["anyadapt", "anyadapt_260"])
-def test_the_committed_curriculum_run_restores_and_its_sweep_variant_resumes_it(run_dir):
-    if not run_dir.is_dir():
-        pytest.skip("no committed curriculum run")
-    stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
+def _check_curriculum_run(run_dir, stored, below):
+    """A committed run of the per-joint curriculum: its curve ends at its checkpoint, which stores where the
+    adaptive tolerance stood (under `below`), so that a compact resume goes on from there (not from 1.2)."""
     run = stored.run_config
-    baseline = checkpoint.restore_networks(BASELINE)
-    assert run.init_checkpoint.endswith(f"baseline/checkpoints/{baseline.metadata['iteration']}")
     assert run.env.termination == "any" and run.env.max_joint_error == 0.6
     rows = checkpoint.read_progress(run_dir)
     assert rows[-1]["iteration"] == stored.metadata["iteration"]
     assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
-    # Where the adaptive curriculum stood, so that a compact resume goes on from there (not from 1.2).
     tolerance = stored.metadata["schedule"]["max_joint_error"]
-    assert 0.6 <= tolerance < 1.2
+    assert 0.6 <= tolerance < below
     assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
     total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
     assert total < 5 * 2**20
-    # The next GPU period resumes it with gaps.json's `anyadapt` (scripts/device_sweep.sh adds --resume).
-    assert _resume_differences("anyadapt", run_dir) == []
+    return rows
 
 
 def _gaps_variant(name):
@@ -133,28 +127,25 @@ MIRRORADAPT = RESULTS / "curriculum" / "mirroradapt"
 MIRRORADAPT_200 = RESULTS / "curriculum" / "mirroradapt_200"
 
 
-@pytest.mark.parametrize("run_dir", [MIRRORADAPT, MIRRORADAPT_200], ids=["latest", "200"])
-def test_the_committed_mirroradapt_run_continues_the_mirror_run_and_resumes(run_dir):
+@pytest.mark.parametrize("run_dir,source,variant,below", [
+    (ANYADAPT, BASELINE, "anyadapt", 1.2), (ANYADAPT_260, BASELINE, "anyadapt", 1.2),
+    (MIRRORADAPT, MIRROR, "mirroradapt", 1.0), (MIRRORADAPT_200, MIRROR, "mirroradapt", 1.0),
+], ids=["anyadapt", "anyadapt_260", "mirroradapt", "mirroradapt_200"])
+def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_them(run_dir, source, variant,
+                                                                                     below):
     if not run_dir.is_dir():
-        pytest.skip("no committed mirroradapt run")
+        pytest.skip("no committed curriculum run")
     stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
-    run = stored.run_config
-    mirror = checkpoint.restore_networks(MIRROR)
-    assert run.init_checkpoint.endswith(f"mirror003/checkpoints/{mirror.metadata['iteration']}")
-    assert run.ppo.mirror_coef == 0.03 and run.env.termination == "any" and run.env.max_joint_error == 0.6
-    rows = checkpoint.read_progress(run_dir)
-    assert rows[-1]["iteration"] == stored.metadata["iteration"]
-    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
-    # The curriculum tightened from its 1.2 rad start, and a resume goes on from where it stood.
-    assert rows[0]["schedule/max_joint_error"] == pytest.approx(1.2)
-    tolerance = stored.metadata["schedule"]["max_joint_error"]
-    assert 0.6 <= tolerance < 1.0
-    assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02
-    total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
-    assert total < 5 * 2**20
-    # The next GPU period resumes it with gaps.json's `mirroradapt` (the folder copied to
-    # /tmp/sweep/mirroradapt; scripts/device_sweep.sh adds --resume).
-    assert _resume_differences("mirroradapt", run_dir) == []
+    start = checkpoint.restore_networks(source)
+    init = stored.run_config.init_checkpoint
+    assert init.endswith(f"{source.name}/checkpoints/{start.metadata['iteration']}")
+    rows = _check_curriculum_run(run_dir, stored, below)
+    if variant == "mirroradapt":
+        assert stored.run_config.ppo.mirror_coef == 0.03
+        assert rows[0]["schedule/max_joint_error"] == pytest.approx(1.2)  # tightened from its start
+    # The next GPU period resumes it with gaps.json's variant (the folder copied to /tmp/sweep/<variant>;
+    # scripts/device_sweep.sh adds --resume).
+    assert _resume_differences(variant, run_dir) == []
 
 
 @pytest.mark.parametrize("variant,source", [("adaptmirror", ANYADAPT), ("mirroradapt", MIRROR)])

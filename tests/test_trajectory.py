@@ -75,7 +75,7 @@ def test_criteria_of_a_gait_short_of_the_other_side_by_hand():
 
 
 @pytest.mark.skipif(not MIRRORADAPT_CPU.is_file(), reason="no committed evaluation")
-def test_criteria_of_the_best_evaluation_yet_by_hand():
+def test_criteria_of_the_latest_mirroradapt_checkpoint_by_hand():
     # mirroradapt 342's table1.md: toe-off 58.1 / 57.7, SI hip -1.6, knee +12.0, ankle -2.5 %, r 0.993 /
     # 0.974 / 0.897 (hip, knee, ankle), 1.27 m/s, no falls: only the knee's SI and the ankle's r short.
     result, fall_rate = _committed(MIRRORADAPT_CPU)
