@@ -64,22 +64,6 @@ ANYADAPT = RESULTS / "curriculum" / "anyadapt"  # the baseline, continued under 
 ANYADAPT_260 = RESULTS / "curriculum" / "anyadapt_260"
 
 
-def _check_curriculum_run(run_dir, stored, below):
-    """A committed run of the per-joint curriculum: its curve ends at its checkpoint, which stores where the
-    adaptive tolerance stood (under `below`), so that a compact resume goes on from there (not from 1.2)."""
-    run = stored.run_config
-    assert run.env.termination == "any" and run.env.max_joint_error == 0.6
-    rows = checkpoint.read_progress(run_dir)
-    assert rows[-1]["iteration"] == stored.metadata["iteration"]
-    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
-    tolerance = stored.metadata["schedule"]["max_joint_error"]
-    assert 0.6 <= tolerance < below
-    assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
-    total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
-    assert total < 5 * 2**20
-    return rows
-
-
 def _gaps_variant(name):
     return json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "gaps.json").read_text())[name]
 
@@ -139,7 +123,16 @@ def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_t
     start = checkpoint.restore_networks(source)
     init = stored.run_config.init_checkpoint
     assert init.endswith(f"{source.name}/checkpoints/{start.metadata['iteration']}")
-    rows = _check_curriculum_run(run_dir, stored, below)
+    assert stored.run_config.env.termination == "any" and stored.run_config.env.max_joint_error == 0.6
+    rows = checkpoint.read_progress(run_dir)
+    assert rows[-1]["iteration"] == stored.metadata["iteration"]
+    assert rows[-1]["env_steps"] == stored.metadata["env_steps"]
+    # Where the adaptive curriculum stood, so that a compact resume goes on from there (not from 1.2).
+    tolerance = stored.metadata["schedule"]["max_joint_error"]
+    assert 0.6 <= tolerance < below
+    assert abs(rows[-1]["schedule/max_joint_error"] - tolerance) < 0.02  # the last rollout's, one step before
+    total = sum(p.stat().st_size for p in (run_dir / "checkpoints").rglob("*") if p.is_file())
+    assert total < 5 * 2**20
     if variant == "mirroradapt":
         assert stored.run_config.ppo.mirror_coef == 0.03
         assert rows[0]["schedule/max_joint_error"] == pytest.approx(1.2)  # tightened from its start
