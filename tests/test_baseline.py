@@ -1,4 +1,5 @@
-"""The committed walking-baseline checkpoint (results/baseline, trained on a GPU) loads on the CPU."""
+"""The committed runs (trained on a GPU) load on the CPU: the walking baseline (results/baseline), the
+checkpoint every committed fine-tune starts from (results/baseline_311) and the runs between them."""
 
 import dataclasses
 import json
@@ -12,7 +13,8 @@ from mjx_gait import checkpoint, ppo
 from mjx_gait import config as config_lib
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-BASELINE = RESULTS / "baseline"
+# Checkpoint 311, results/baseline until 2026-12-24: the root of every committed fine-tune (results/NOTES.md).
+BASELINE = RESULTS / "baseline_311"
 PRETRAIN = RESULTS / "baseline_paper_rules"  # its initialization (the paper's termination rules)
 
 
@@ -109,12 +111,15 @@ def test_the_committed_mirror_run_restores_and_its_sweep_variant_resumes_it():
 MIRRORADAPT = RESULTS / "curriculum" / "mirroradapt"
 # Its checkpoint 200, the best of its kept milestones (results/curriculum/mirroradapt_trajectory/).
 MIRRORADAPT_200 = RESULTS / "curriculum" / "mirroradapt_200"
+# The walking baseline: its checkpoint 1000, which meets issue 12's bar (tests/test_trajectory.py).
+WALKING = RESULTS / "baseline"
 
 
 @pytest.mark.parametrize("run_dir,source,variant,below", [
     (ANYADAPT, BASELINE, "anyadapt", 1.2), (ANYADAPT_260, BASELINE, "anyadapt", 1.2),
     (MIRRORADAPT, MIRROR, "mirroradapt", 1.0), (MIRRORADAPT_200, MIRROR, "mirroradapt", 1.0),
-], ids=["anyadapt", "anyadapt_260", "mirroradapt", "mirroradapt_200"])
+    (WALKING, MIRROR, "mirroradapt", 0.61),
+], ids=["anyadapt", "anyadapt_260", "mirroradapt", "mirroradapt_200", "baseline"])
 def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_them(run_dir, source, variant,
                                                                                      below):
     if not run_dir.is_dir():
@@ -122,7 +127,9 @@ def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_t
     stored = checkpoint.restore_networks(run_dir)  # verifies the stored checksums
     start = checkpoint.restore_networks(source)
     init = stored.run_config.init_checkpoint
-    assert init.endswith(f"{source.name}/checkpoints/{start.metadata['iteration']}")
+    # The sweep machine's copy of source (README: /tmp/init/baseline is baseline_311).
+    name = "baseline" if source == BASELINE else source.name
+    assert init.endswith(f"{name}/checkpoints/{start.metadata['iteration']}")
     assert stored.run_config.env.termination == "any" and stored.run_config.env.max_joint_error == 0.6
     rows = checkpoint.read_progress(run_dir)
     assert rows[-1]["iteration"] == stored.metadata["iteration"]
@@ -139,6 +146,31 @@ def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_t
     # The next GPU period resumes it with gaps.json's variant (the folder copied to /tmp/sweep/<variant>;
     # scripts/device_sweep.sh adds --resume).
     assert _resume_differences(variant, run_dir) == []
+
+
+@pytest.mark.skipif(not (WALKING.is_dir() and MIRRORADAPT.is_dir()), reason="no committed walking baseline")
+def test_the_walking_baseline_is_the_curriculum_runs_checkpoint_1000_with_its_evaluation_and_video():
+    from mjx_gait.env import GaitEnv
+
+    stored = checkpoint.restore_networks(WALKING)
+    assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (1000, 1000 * 4096 * 16)
+    assert stored.run_config == checkpoint.restore_networks(MIRRORADAPT).run_config
+    assert stored.run_config.stage == "baseline" and stored.run_config.env.alpha_value == 1.0
+    # Its curve is the run's, cut at the checkpoint (the run went on to 1155).
+    run_lines = (MIRRORADAPT / "progress.csv").read_text().splitlines()  # text: the first rows hold NaNs
+    assert (WALKING / "progress.csv").read_text().splitlines() == run_lines[:1001] and len(run_lines) > 1001
+    assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)  # at the floor from 584
+    # It acts on the CPU (trained with warp on a GPU), and not as the run's later checkpoint does.
+    env = GaitEnv(dataclasses.replace(stored.run_config.env, impl="jax"))
+    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    action = np.asarray(checkpoint.load_policy(WALKING, env=env).policy_fn(obs))
+    later = np.asarray(checkpoint.load_policy(MIRRORADAPT, env=env).policy_fn(obs))
+    assert np.all(np.abs(action) <= 1.0) and np.abs(action - later).max() > 1e-3
+    video = WALKING / "video" / "video_alpha_1.00.mp4"
+    assert video.is_file() and 0 < video.stat().st_size < 5 * 2**20
+    # Issue 12's evaluation size (its criteria: tests/test_trajectory.py), on the CPU.
+    evaluated = json.loads((WALKING / "eval_cpu" / "results.json").read_text())["evaluations"][0]
+    assert (evaluated["n_envs"], evaluated["seconds"], evaluated["env_config"]["impl"]) == (32, 20.0, "jax")
 
 
 @pytest.mark.parametrize("variant,source", [("adaptmirror", ANYADAPT), ("mirroradapt", MIRROR)])

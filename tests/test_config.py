@@ -1,7 +1,7 @@
 """The run-config layout: one source per knob, and stored configs of the older layout read by `migrate`.
 
 The fixtures of the old layout are the committed runs' run_config.json (written before issue 15: with
-`ppo.episode_length`, the network fields in `ppo` and `env.model.timestep`): results/baseline and its
+`ppo.episode_length`, the network fields in `ppo` and `env.model.timestep`): results/baseline_311 and its
 initialization results/baseline_paper_rules (saved before `max_pelvis_lag` existed). Their checkpoints
 hold the same layout.
 """
@@ -16,7 +16,7 @@ import pytest
 from mjx_gait import checkpoint, config, ppo, train
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-RUNS = [RESULTS / name for name in ("baseline", "baseline_paper_rules") if (RESULTS / name).is_dir()]
+RUNS = [RESULTS / name for name in ("baseline_311", "baseline_paper_rules") if (RESULTS / name).is_dir()]
 NETWORK_FIELDS = ("actor_hidden_sizes", "critic_hidden_sizes", "activation", "log_std_init", "squash_mean")
 
 pytestmark = pytest.mark.skipif(not RUNS, reason="no committed run")

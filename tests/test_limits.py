@@ -138,7 +138,7 @@ def test_mirror_residuals_are_the_ppo_mirror_loss_of_the_committed_baseline():
     from mjx_gait import env as env_lib
 
     root = limits.Path(limits.__file__).resolve().parent.parent
-    net = checkpoint.restore_networks(root / "results/baseline")
+    net = checkpoint.restore_networks(root / "results/baseline_311")
     env = env_lib.GaitEnv(dataclasses.replace(net.run_config.env, impl="jax"))
     size = env.observation_size
     rng = np.random.default_rng(0)
@@ -180,8 +180,8 @@ def test_the_cli_on_the_committed_baseline_writes_its_tables(tmp_path, capsys):
     from mjx_gait import reward as reward_lib
 
     root = limits.Path(limits.__file__).resolve().parent.parent
-    result = limits.main(["--checkpoint", str(root / "results/baseline"), "--n-envs", "2", "--seconds", "0.4",
-                          "--skip", "0", "--out", str(tmp_path)])
+    result = limits.main(["--checkpoint", str(root / "results/baseline_311"), "--n-envs", "2",
+                          "--seconds", "0.4", "--skip", "0", "--out", str(tmp_path)])
     assert result["n_states"] == 2 * 12  # 0.4 s at 30 Hz, both envs upright this early
     tracking = result["tracking"]
     assert tuple(tracking["angles"]) == reward_lib.QPOS_TERMS

@@ -8,7 +8,7 @@ import pytest
 
 from benchmarks import termination
 
-BASELINE = Path(__file__).resolve().parents[1] / "results" / "baseline"
+BASELINE = Path(__file__).resolve().parents[1] / "results" / "baseline_311"
 
 
 def test_first_exceedance_by_hand():
@@ -61,7 +61,7 @@ def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
     np.testing.assert_allclose(rms[alive], out["joint_error"][alive], rtol=1e-5, atol=1e-6)
     summary = termination.summarize(out, [1.0], [0.4])
     assert [r["rule"] for r in summary["rules"]] == ["any", "rms"]
-    assert "| any | 1.00 |" in termination.markdown(summary, "results/baseline")
+    assert "| any | 1.00 |" in termination.markdown(summary, "results/baseline_311")
     if stochastic:  # the same resets (same seed), sampled actions: other errors
         assert np.abs(deterministic["errors"] - errors).max() > 1e-3
 

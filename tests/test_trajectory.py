@@ -15,7 +15,11 @@ ROOT = Path(__file__).resolve().parents[1]
 MIRROR = ROOT / "results" / "curriculum" / "mirror003"
 EVAL_CPU = ROOT / "results" / "curriculum" / "mirror003_eval_cpu" / "results.json"
 ANYADAPT_CPU = ROOT / "results" / "curriculum" / "anyadapt_eval_cpu" / "results.json"
-MIRRORADAPT_CPU = ROOT / "results" / "curriculum" / "mirroradapt_eval_cpu" / "results.json"
+MIRRORADAPT_CPU = ROOT / "results" / "curriculum" / "mirroradapt_342_eval_cpu" / "results.json"
+# The walking baseline (mirroradapt's checkpoint 1000) and the two later checkpoints it was chosen over.
+BASELINE_CPU = ROOT / "results" / "baseline" / "eval_cpu" / "results.json"
+LATER_CPU = {1100: ROOT / "results" / "curriculum" / "mirroradapt_1100_eval_cpu" / "results.json",
+             1155: ROOT / "results" / "curriculum" / "mirroradapt_eval_cpu" / "results.json"}
 MIRRORADAPT_200_CPU = ROOT / "results" / "curriculum" / "mirroradapt_200" / "eval_cpu" / "results.json"
 
 
@@ -111,6 +115,36 @@ def test_the_milestone_short_of_the_bar_by_the_knees_r_alone():
     entries = [dict(iteration=200, met=met, shortfall=shortfall),
                dict(iteration=342, met=latest[0], shortfall=latest[1])]
     assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 200
+
+
+@pytest.mark.skipif(not (BASELINE_CPU.is_file() and all(p.is_file() for p in LATER_CPU.values())),
+                    reason="no committed evaluation")
+def test_the_walking_baseline_meets_every_criterion_and_is_the_best_of_the_late_checkpoints():
+    # results/baseline/eval_cpu/table1.md: toe-off 58.5 / 58.6, SI hip -2.6, knee +2.5, ankle -0.2 %,
+    # r 0.996 / 0.989 / 0.991 (hip, knee, ankle), 1.20 m/s, 32 of 32 envs valid.
+    result, fall_rate = _committed(BASELINE_CPU)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert all(r["met"] and r["shortfall"] == 0.0 for r in rows.values())
+    assert round(rows["speed"]["value"], 2) == 1.20
+    assert [round(rows[f"toe-off {leg}"]["value"], 1) for leg in ("left", "right")] == [58.5, 58.6]
+    assert [round(rows[f"|SI| {j}"]["value"], 1) for j in ("hip", "knee", "ankle")] == [2.6, 2.5, 0.2]
+    assert [round(rows[f"r {j}"]["value"], 3) for j in ("hip", "knee", "ankle")] == [0.996, 0.989, 0.991]
+    # The pooled figures against the per-env arrays written beside them: no env fell, and the speed is
+    # the mean of the 32 envs' own (two of them slowed to about 0.6 m/s).
+    per_env = np.load(BASELINE_CPU.parent / "per_env.npz")
+    speed, fell = per_env["alpha=1.00/speed"], per_env["alpha=1.00/fell"]
+    assert speed.shape == (32,) and not fell.any() and fall_rate == 0.0
+    assert rows["speed"]["value"] == pytest.approx(speed.mean(), rel=1e-5)
+    assert (speed < 0.7).sum() == 2
+    from benchmarks import trajectory
+
+    # 1100 meets the bar too, but later (its speed, 1.01 m/s, is at the edge); 1155 slowed to 0.70 m/s.
+    scores = {1000: trajectory.score(list(rows.values()))}
+    scores |= {i: trajectory.score(results.baseline_criteria(*_committed(p))) for i, p in LATER_CPU.items()}
+    assert scores[1000] == scores[1100] == (10, 0.0)
+    assert scores[1155][0] == 9 and scores[1155][1] == pytest.approx((1.0 - 0.7041) / 0.1, abs=1e-3)
+    entries = [dict(iteration=i, met=m, shortfall=s) for i, (m, s) in scores.items()]
+    assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 1000
 
 
 @pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")

@@ -41,7 +41,7 @@ def test_markdown_lists_every_predictor():
     assert "tolerance - (constant)" in text
 
 
-BASELINE = __import__("pathlib").Path(__file__).resolve().parents[1] / "results" / "baseline"
+BASELINE = __import__("pathlib").Path(__file__).resolve().parents[1] / "results" / "baseline_311"
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
