@@ -122,7 +122,8 @@ SIZES: dict[str, NotebookSize] = {
         eval_seconds=10.0,
         steady_state_start=metrics_lib.MetricsConfig().steady_state_start,
         conditions=paper.CONDITIONS,
-        sweep=tuple(float(a) for a in evaluate_lib.parse_sweep("1.0:0.2:-0.05")),
+        # Issue 13's 1.0 to 0.2 by 0.05: --sweep excludes STOP (np.arange), so it stops at 0.15.
+        sweep=tuple(float(a) for a in evaluate_lib.parse_sweep("1.0:0.15:-0.05")),
     ),
 }
 

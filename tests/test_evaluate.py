@@ -309,6 +309,13 @@ def test_parse_sweep():
             ev.parse_sweep(bad)
 
 
+def test_the_notebooks_full_sweep_is_issue_13s_grid():
+    from mjx_gait import notebook_utils
+
+    # 1.0, 0.95, ..., 0.2: 17 strengths, both ends included.
+    assert notebook_utils.SIZES["full"].sweep == tuple(round(1.0 - 0.05 * k, 2) for k in range(17))
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
