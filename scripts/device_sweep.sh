@@ -6,6 +6,7 @@
 #   scripts/device_sweep.sh start VARIANTS_JSON MAX_MINUTES [NAME] [extra sweep-run args, e.g. --only anyadapt]
 #   scripts/device_sweep.sh follow SECONDS
 #   scripts/device_sweep.sh evaluate [SECONDS]   (after the sweep: $OUT/eval_<variant>.tgz, 32 envs each)
+# A batched variant (`train --alphas ... --seeds N`) packs all its member runs into its one .tgz.
 # ROOT (default /tmp/sweep) holds the run directories; a ROOT/<variant> that exists is resumed.
 # Compiled programs (JAX's persistent cache, Warp's kernel cache) live in CACHE and come back as
 # $OUT/cache_jax.tgz and $OUT/cache_warp.tgz where each fits a returned file; `start` unpacks those found
@@ -23,17 +24,32 @@ cache_dir() { [ "$1" = jax ] && echo "$JAX_COMPILATION_CACHE_DIR" || echo "$WARP
 cmd=$1; shift
 running() { pgrep -f "benchmarks.sweep run" >/dev/null; }
 
+# The runs of a variant, relative to ROOT: the variant itself, or, for a batched one (`train --alphas`,
+# `--seeds`), every member run in it (<stage>_<alpha>_seed<s>).
+runs_of() {
+  local variant=${1%/} name member
+  name=$(basename "$variant")
+  if [ -f "$variant/run_config.json" ]; then echo "$name"; return; fi
+  for member in "$variant"/*/; do
+    [ -f "$member/run_config.json" ] && echo "$name/$(basename "$member")"
+  done
+}
+
 snapshot() {
   mkdir -p "$OUT"
-  for run in "$ROOT"/*/; do
-    name=$(basename "$run")
-    [ -f "$run/run_config.json" ] || continue
+  for variant in "$ROOT"/*/; do
+    name=$(basename "$variant")
+    runs=$(runs_of "$variant")
+    [ -n "$runs" ] || continue
     for attempt in 1 2 3; do
-      # Every kept step: the latest and the --keep-every milestones (about 0.3 MB each, packed).
-      steps=$(ls "$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n)
-      files=("$name/run_config.json")
-      [ -f "$run/progress.csv" ] && files+=("$name/progress.csv")
-      for step in $steps; do files+=("$name/checkpoints/$step"); done
+      files=()
+      for run in $runs; do
+        # Every kept step: the latest and the --keep-every milestones (about 0.3 MB each, packed).
+        steps=$(ls "$ROOT/$run/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n)
+        files+=("$run/run_config.json")
+        [ -f "$ROOT/$run/progress.csv" ] && files+=("$run/progress.csv")
+        for step in $steps; do files+=("$run/checkpoints/$step"); done
+      done
       tar czf "$OUT/$name.tgz" -C "$ROOT" "${files[@]}" 2>/dev/null && break
       sleep 3  # a save was renaming or removing a step folder
     done
@@ -73,7 +89,7 @@ case $cmd in
     running && echo "sweep still running" || { echo "sweep ended:"; tail -5 "$ROOT/sweep.log"; }
     snapshot
     for log in "$ROOT"/*.log; do echo "== $log"; grep -v -i warning "$log" | tail -4; done
-    for run in "$ROOT"/*/; do
+    for run in "$ROOT"/*/ "$ROOT"/*/*/; do
       [ -f "$run/progress.csv" ] && python3 - "$run/progress.csv" <<'EOF'
 import csv, sys
 rows = list(csv.DictReader(open(sys.argv[1])))
@@ -93,8 +109,18 @@ EOF
     mkdir -p "$OUT" "$EVAL"
     for run in "$ROOT"/*/; do
       name=$(basename "$run")
-      ls "$run/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$' || continue
-      ${PYTHON:-python3} -m mjx_gait.evaluate --checkpoint "$run" --n-envs "${N_ENVS:-32}" --seconds "$seconds" \
+      if ls "$run/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$'; then
+        what=(--checkpoint "$run")
+      else
+        # A batched variant: `evaluate --study` over its members, one condition per trained alpha (every
+        # seed on the same envs; table1_seeds.md gives the means and 95 % intervals).
+        conditions=$(for m in $(runs_of "$run"); do basename "$m"; done \
+          | sed -nE 's/^(baseline|weakness)_([0-9.]+)_seed[0-9]+$/alpha=\2/p; s/^exo_([0-9.]+)_seed[0-9]+$/alpha=\1+exo/p' \
+          | sort -u)
+        [ -n "$conditions" ] || continue
+        what=(--study "$run" --condition $conditions)
+      fi
+      ${PYTHON:-python3} -m mjx_gait.evaluate "${what[@]}" --n-envs "${N_ENVS:-32}" --seconds "$seconds" \
         --output-dir "$EVAL/$name" --overwrite > "$EVAL/$name.log" 2>&1 \
         || { echo "$name: evaluation failed"; tail -5 "$EVAL/$name.log"; continue; }
       tar czf "$OUT/eval_$name.tgz" -C "$EVAL" "$name"

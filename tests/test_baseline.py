@@ -235,3 +235,33 @@ def _normalized(normalizer, critic_obs, clip):
         count=normalizer.count, mean=normalizer.mean["critic"], std=normalizer.std["critic"],
         summed_variance=normalizer.summed_variance["critic"])
     return running_statistics.normalize(critic_obs, one, max_abs_value=clip)
+
+
+@pytest.mark.skipif(not WALKING.is_dir(), reason="no committed walking baseline")
+@pytest.mark.parametrize("variant,n_seeds,num_envs", [("weakness", 3, 2048), ("weakness1", 1, 4096)])
+def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_seeds, num_envs):
+    """benchmarks/sweeps/study.json: one program for alpha 0.75, 0.5 and 0.25 (x seeds), every member from
+    results/baseline's networks, under the per-joint curriculum restarted at 1.2 rad."""
+    from mjx_gait import _cli, train, train_batched
+    from mjx_gait.env import GaitEnv
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
+    argv[argv.index("--init-checkpoint") + 1] = str(WALKING)
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", "jax", "--output-dir", "unused"])
+    _cli.check_train_args(parser, args)
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, args.alphas, list(range(args.seed, args.seed + n_seeds)))
+    assert [(m.env.alpha_value, m.seed) for m in members] == [
+        (a, s) for a in (0.75, 0.5, 0.25) for s in range(n_seeds)]
+    assert [train_batched.member_name(m) for m in members][:1] == ["weakness_0.75_seed0"]
+    first = members[0]
+    assert first.stage == "weakness" and not first.env.exo and first.ppo.mirror_coef == 0.0
+    assert first.ppo.num_envs == num_envs and first.env.termination == "any"
+    assert (first.env.max_joint_error_start, first.env.max_joint_error) == (1.2, 0.6)
+    params, normalizer = train._transfer(members[-1], GaitEnv(members[-1].env), lambda message: None)
+    stored = checkpoint.restore_networks(WALKING)
+    for net in ("human", "critic"):
+        jax.tree.map(np.testing.assert_array_equal, params[net], stored.params[net])
+    jax.tree.map(np.testing.assert_array_equal, normalizer.mean, stored.normalizer.mean)

@@ -80,7 +80,8 @@ def test_evaluate_runs_issue_12s_evaluation_on_each_checkpointed_run_and_packs_i
         (out / "table1.md").write_text(f"| a | b |\\n| 100% | ours (2/2 envs) | speed {{seconds}} |\\n")
         with open({str(tmp_path / 'calls')!r}, "a") as f:
             f.write(" ".join(args) + "\\n")
-        sys.exit(3 if "broken" in args[args.index("--checkpoint") + 1] else 0)
+        target = args[args.index("--checkpoint" if "--checkpoint" in args else "--study") + 1]
+        sys.exit(3 if "broken" in target else 0)
         """))
     fake.chmod(0o755)
     root = tmp_path / "root"
@@ -88,13 +89,21 @@ def test_evaluate_runs_issue_12s_evaluation_on_each_checkpointed_run_and_packs_i
         (root / name / "checkpoints").mkdir(parents=True)
         if has_checkpoint:
             (root / name / "checkpoints" / "12").mkdir()
+    # A batched variant (train --alphas 0.75 --seeds 2, and an exo member): evaluated as one study.
+    for member in ("weakness_0.75_seed0", "weakness_0.75_seed1", "exo_0.50_seed0"):
+        (root / "study" / member / "checkpoints" / "20").mkdir(parents=True)
+        (root / "study" / member / "run_config.json").write_text("{}")
 
     result = _run(tmp_path, "evaluate", "7", extra={"PYTHON": str(fake), "EVAL": str(tmp_path / "eval")})
 
     assert result.returncode == 0, result.stderr
     calls = (tmp_path / "calls").read_text().splitlines()
-    assert len(calls) == 2  # "fresh" has no checkpoint yet
+    assert len(calls) == 3  # "fresh" has no checkpoint yet
     assert all("-m mjx_gait.evaluate" in c and "--n-envs 32 --seconds 7" in c for c in calls)
+    study_call = [c for c in calls if "--study" in c]
+    assert study_call == [f"-m mjx_gait.evaluate --study {root}/study/ --condition alpha=0.50+exo alpha=0.75 "
+                          f"--n-envs 32 --seconds 7 --output-dir {tmp_path}/eval/study --overwrite"]
+    assert _members(tmp_path / "out" / "eval_study.tgz") == ["study/table1.md"]
     assert _members(tmp_path / "out" / "eval_walks.tgz") == ["walks/table1.md"]
     assert not (tmp_path / "out" / "eval_broken.tgz").exists()
     assert "walks: | 100% | ours (2/2 envs) | speed 7 |" in result.stdout
@@ -118,3 +127,25 @@ def test_follow_packs_every_kept_checkpoint_of_a_run(tmp_path):
     assert _members(tmp_path / "out" / "v.tgz") == [
         "v/checkpoints/100/params", "v/checkpoints/200/params", "v/checkpoints/251/params",
         "v/progress.csv", "v/run_config.json"]
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="bash script")
+def test_follow_packs_every_member_of_a_batched_variant(tmp_path):
+    # train --alphas 0.75,0.5 writes one run per member under the variant's folder.
+    study = tmp_path / "root" / "study"
+    for member, steps in (("weakness_0.75_seed0", (100, 120)), ("weakness_0.50_seed0", (120,))):
+        for step in steps:
+            (study / member / "checkpoints" / str(step)).mkdir(parents=True)
+            (study / member / "checkpoints" / str(step) / "params").write_text(member)
+        (study / member / "run_config.json").write_text("{}")
+        (study / member / "progress.csv").write_text("iteration\n120\n")
+    (study / "notes").mkdir()  # not a run: left out
+
+    result = _run(tmp_path, "follow", "0")
+
+    assert result.returncode == 0, result.stderr
+    assert _members(tmp_path / "out" / "study.tgz") == [
+        "study/weakness_0.50_seed0/checkpoints/120/params", "study/weakness_0.50_seed0/progress.csv",
+        "study/weakness_0.50_seed0/run_config.json", "study/weakness_0.75_seed0/checkpoints/100/params",
+        "study/weakness_0.75_seed0/checkpoints/120/params", "study/weakness_0.75_seed0/progress.csv",
+        "study/weakness_0.75_seed0/run_config.json"]
