@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -56,7 +57,10 @@ def find_study(paths: Sequence[str | os.PathLike] | None = None) -> tuple[Path |
 
 def study_seed_runs(base: Path) -> dict[Condition, list[Path]]:
     """Every run directory with a checkpoint directly under `base`, by condition, in name order: one per
-    training seed (`train --alphas A,B --seeds N` writes `<stage>_<alpha>_seed<s>`)."""
+    training seed (`train --alphas A,B --seeds N` writes `<stage>_<alpha>_seed<s>`). Runs pool as seeds of
+    a condition only where their names differ in that `_seed<s>` suffix alone: of other runs of the same
+    condition (results/ holds `baseline` and the `baseline_311` it grew from, both alpha 1), only the
+    first name's group counts, so that unrelated runs never pass for seeds in Table 1's intervals."""
     found: dict[Condition, list[Path]] = {}
     if not Path(base).is_dir():
         return found
@@ -67,7 +71,11 @@ def study_seed_runs(base: Path) -> dict[Condition, list[Path]]:
         alpha = env.get("alpha")
         if isinstance(alpha, int | float):  # per-muscle weakness is not one of the paper's conditions
             found.setdefault(Condition(alpha, bool(env.get("exo"))), []).append(run_dir)
-    return found
+    return {cond: [r for r in runs if _seed_group(r) == _seed_group(runs[0])] for cond, runs in found.items()}
+
+
+def _seed_group(run_dir: Path) -> str:
+    return re.sub(r"_seed\d+$", "", run_dir.name)
 
 
 def study_runs(base: Path) -> dict[Condition, Path]:

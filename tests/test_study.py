@@ -26,6 +26,29 @@ def test_find_study_skips_folders_without_runs(tmp_path):
     assert study.find_study([tmp_path / "empty"]) == (None, {})
 
 
+def test_only_runs_that_differ_in_their_seed_suffix_pool_as_seeds(tmp_path, monkeypatch):
+    import json
+
+    # results/ holds three alpha-1 runs that are not seeds of one another: only the first counts.
+    assert study.study_seed_runs(RESULTS)[Condition(1.0)] == [RESULTS / "baseline"]
+    # Stand-in runs (a folder with a run config; the checkpoint reads stubbed): two seeds of alpha 0.5
+    # pool, a later-named run of the same condition does not, and the group of the first name (the run
+    # `study_runs` reports) counts.
+    monkeypatch.setattr(study.checkpoint, "latest_metadata", lambda d: {"iteration": 3})
+    monkeypatch.setattr(study.checkpoint, "read_run_config",
+                        lambda d: json.loads((Path(d) / "run_config.json").read_text()))
+    for name, alpha in (("weakness_0.50_seed0", 0.5), ("weakness_0.50_seed1", 0.5),
+                        ("weakness_0.50_tuned", 0.5), ("exo_0.50_seed0", 0.5), ("weakness_0.25", 0.25),
+                        ("weakness_0.25_seed1", 0.25)):
+        (tmp_path / name).mkdir()
+        exo = name.startswith("exo")
+        (tmp_path / name / "run_config.json").write_text(json.dumps({"env": {"alpha": alpha, "exo": exo}}))
+    found = study.study_seed_runs(tmp_path)
+    assert found[Condition(0.5)] == [tmp_path / "weakness_0.50_seed0", tmp_path / "weakness_0.50_seed1"]
+    assert found[Condition(0.5, exo=True)] == [tmp_path / "exo_0.50_seed0"]
+    assert found[Condition(0.25)] == [tmp_path / "weakness_0.25", tmp_path / "weakness_0.25_seed1"]
+
+
 def test_study_note_names_the_missing_conditions():
     runs = {Condition(1.0): RESULTS / "baseline"}
     note = study.study_note(RESULTS, runs, [Condition(1.0), Condition(0.5, exo=True)], [1.0, 0.5], "hi")
