@@ -18,6 +18,7 @@ ANYADAPT_CPU = ROOT / "results" / "curriculum" / "anyadapt_eval_cpu" / "results.
 MIRRORADAPT_CPU = ROOT / "results" / "curriculum" / "mirroradapt_342_eval_cpu" / "results.json"
 # The walking baseline (mirroradapt's checkpoint 1000) and the two later checkpoints it was chosen over.
 BASELINE_CPU = ROOT / "results" / "baseline" / "eval_cpu" / "results.json"
+BASELINE_GPU = ROOT / "results" / "baseline" / "eval" / "results.json"  # issue 12's, on an H100
 LATER_CPU = {1100: ROOT / "results" / "curriculum" / "mirroradapt_1100_eval_cpu" / "results.json",
              1155: ROOT / "results" / "curriculum" / "mirroradapt_eval_cpu" / "results.json"}
 MIRRORADAPT_200_CPU = ROOT / "results" / "curriculum" / "mirroradapt_200" / "eval_cpu" / "results.json"
@@ -145,6 +146,35 @@ def test_the_walking_baseline_meets_every_criterion_and_is_the_best_of_the_late_
     assert scores[1155][0] == 9 and scores[1155][1] == pytest.approx((1.0 - 0.7041) / 0.1, abs=1e-3)
     entries = [dict(iteration=i, met=m, shortfall=s) for i, (m, s) in scores.items()]
     assert trajectory.best(entries)["iteration"] == trajectory.best(entries[::-1])["iteration"] == 1000
+
+
+@pytest.mark.skipif(not (BASELINE_GPU.is_file() and BASELINE_CPU.is_file()), reason="no committed evaluation")
+def test_the_walking_baseline_meets_every_criterion_on_the_gpu_as_on_the_cpu():
+    # Issue 12's "done when": the same evaluation on the GPU (impl warp). results/baseline/eval/table1.md:
+    # toe-off 58.4 / 58.7, SI hip -2.6, knee +1.7, ankle -0.0 %, r 0.996 / 0.990 / 0.992, 1.17 m/s,
+    # 32 of 32 envs valid.
+    evaluated = json.loads(BASELINE_GPU.read_text())["evaluations"][0]
+    assert (evaluated["n_envs"], evaluated["seconds"], evaluated["env_config"]["impl"]) == (32, 20.0, "warp")
+    assert evaluated["timing"]["device"].startswith("gpu:NVIDIA H100")
+    result, fall_rate = _committed(BASELINE_GPU)
+    rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
+    assert all(r["met"] and r["shortfall"] == 0.0 for r in rows.values())
+    assert round(rows["speed"]["value"], 2) == 1.17
+    assert [round(rows[f"toe-off {leg}"]["value"], 1) for leg in ("left", "right")] == [58.4, 58.7]
+    assert [round(rows[f"|SI| {j}"]["value"], 1) for j in ("hip", "knee", "ankle")] == [2.6, 1.7, 0.0]
+    assert [round(rows[f"r {j}"]["value"], 3) for j in ("hip", "knee", "ankle")] == [0.996, 0.990, 0.992]
+    per_env = np.load(BASELINE_GPU.parent / "per_env.npz")
+    speed = per_env["alpha=1.00/speed"]
+    assert speed.shape == (32,) and not per_env["alpha=1.00/fell"].any()
+    assert rows["speed"]["value"] == pytest.approx(speed.mean(), rel=1e-5)
+    # The two implementations agree on the pooled gait within a point of every SI and toe-off (the same
+    # seeds; warp against jax, both float32); env 9 slows to about 0.6 m/s on both.
+    cpu = {r["criterion"]: r["value"] for r in results.baseline_criteria(*_committed(BASELINE_CPU))}
+    for name, value in cpu.items():
+        tolerance = 0.05 if name == "speed" else 0.01 if name.startswith("r ") else 1.0
+        assert abs(rows[name]["value"] - value) <= tolerance, (name, rows[name]["value"], value)
+    cpu_speed = np.load(BASELINE_CPU.parent / "per_env.npz")["alpha=1.00/speed"]
+    assert speed[9] < 0.7 and cpu_speed[9] < 0.7
 
 
 @pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
