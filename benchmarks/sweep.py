@@ -11,7 +11,8 @@ arguments, e.g. `["--preset", "walk", "--env", "observe_heading=true"]`) into `R
 where a run exists, so a sweep continues across GPU periods. `--concurrent` runs them side by side on one
 GPU (each gets a share of its memory; the GPU time-slices between them, so they see the same conditions
 and compile in parallel on the host's cores); otherwise one after another.
-`collect` copies each variant's `progress.csv` and run config into
+`collect` copies each variant's `progress.csv` and run config (a batched variant's: each member run's, as
+`<variant>--<member>`) into
 `benchmarks/results/sweeps/<date>_<device>_<name>/` with `sweep.json` (device, variants, arguments) and
 `overlay.png`: episode length, reward per step, each reward term, explained variance, approx-KL, clip
 fraction, action std, fall and off-reference rates, a curriculum's tolerance and env steps/s against env
@@ -180,13 +181,17 @@ def collect(args) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     found = {}
     for name in variants:
-        progress = root / name / "progress.csv"
-        if progress.is_file():
-            shutil.copy(progress, out / f"{name}.csv")
-            found[name] = len(read_csv(progress))
-        config = root / name / "run_config.json"
-        if config.is_file():
-            shutil.copy(config, out / f"{name}.run_config.json")
+        # A run, or a batched variant (`train --alphas ... --seeds N`): one curve per member run in it,
+        # named <variant>--<member>.
+        runs = {name: root / name} if (root / name / "run_config.json").is_file() else {
+            f"{name}--{d.name}": d for d in sorted((root / name).glob("*/"))
+            if (d / "run_config.json").is_file()}
+        for curve, run_dir in runs.items():
+            progress = run_dir / "progress.csv"
+            if progress.is_file():
+                shutil.copy(progress, out / f"{curve}.csv")
+                found[curve] = len(read_csv(progress))
+            shutil.copy(run_dir / "run_config.json", out / f"{curve}.run_config.json")
     (out / "sweep.json").write_text(json.dumps(
         {"name": args.name, "device": device, "collected_utc": datetime.datetime.now(datetime.UTC)
          .isoformat(timespec="seconds"), "variants": variants, "iterations": found,

@@ -455,3 +455,32 @@ def test_sweep_summary_is_the_mean_of_the_last_ten_iterations_with_dashes_for_mi
     older = dict(zip(header, rows["older"], strict=True))
     assert older["episode length"] == "15.0"
     assert older["knee stop"] == older["tolerance (rad)"] == older["reward/step"] == "-"
+
+
+def test_sweep_collect_gives_a_batched_variant_one_curve_per_member_run(tmp_path):
+    from benchmarks import sweep
+
+    root = tmp_path / "root"
+    (root / "single").mkdir(parents=True)
+    (root / "single" / "run_config.json").write_text("{}")
+    (root / "single" / "progress.csv").write_text("iteration,env_steps,episode/length\n1,100,5\n2,200,6\n")
+    for member, length in (("weakness_0.75_seed0", 7), ("weakness_0.25_seed1", 3)):
+        run = root / "batched" / member
+        run.mkdir(parents=True)
+        (run / "run_config.json").write_text(json.dumps({"member": member}))
+        (run / "progress.csv").write_text(f"iteration,env_steps,episode/length\n1,100,{length}\n")
+    (root / "batched" / "stray").mkdir()  # no run_config.json: not a member run
+    (root / "variants.json").write_text(json.dumps({"single": [], "batched": ["--seeds", "2"]}))
+    out = sweep.main(["collect", "--root", str(root), "--name", "t", "--device", "cpu",
+                      "--out", str(tmp_path / "out")])
+    assert out == 0
+    collected = tmp_path / "out"
+    assert sorted(p.name for p in collected.glob("*.csv")) == [
+        "batched--weakness_0.25_seed1.csv", "batched--weakness_0.75_seed0.csv", "single.csv"]
+    assert json.loads((collected / "batched--weakness_0.75_seed0.run_config.json").read_text()) == {
+        "member": "weakness_0.75_seed0"}
+    assert json.loads((collected / "sweep.json").read_text())["iterations"] == {
+        "single": 2, "batched--weakness_0.25_seed1": 1, "batched--weakness_0.75_seed0": 1}
+    rows = {line.split("|")[1].strip() for line in (collected / "summary.md").read_text().splitlines()
+            if line.startswith("| ") and "---" not in line}
+    assert {"single", "batched--weakness_0.75_seed0", "batched--weakness_0.25_seed1"} <= rows
