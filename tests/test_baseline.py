@@ -265,3 +265,42 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
     for net in ("human", "critic"):
         jax.tree.map(np.testing.assert_array_equal, params[net], stored.params[net])
     jax.tree.map(np.testing.assert_array_equal, normalizer.mean, stored.normalizer.mean)
+
+
+# Stage 2, study.json's `weakness` (results/NOTES.md, 2026-12-24).
+STUDY_WEAKNESS = RESULTS / "study" / "weakness"
+
+
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
+    from mjx_gait import _cli, train, train_batched
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["weakness"]
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(STUDY_WEAKNESS), "--resume"])
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, args.alphas, [0, 1, 2])
+    dirs = [STUDY_WEAKNESS / train_batched.member_name(m) for m in members]
+    assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
+    for d, member in zip(dirs, members, strict=True):
+        assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
+    assert train_batched._common_step(dirs) == 262
+    walking = checkpoint.restore_networks(WALKING).params["human"]
+    moved = {}
+    for d, member in zip(dirs, members, strict=True):
+        stored = checkpoint.restore_networks(d)  # verifies the stored checksums
+        assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (262, 262 * 2048 * 16)
+        assert stored.run_config.env.alpha_value == member.env.alpha_value
+        assert stored.run_config.init_checkpoint.endswith("/baseline/checkpoints/1000")
+        rows = checkpoint.read_progress(d)
+        assert [r["iteration"] for r in rows] == list(range(1, 263))
+        # Fine-tuned: every member moved off the baseline's networks, and no two seeds are the same.
+        moved[d.name] = jax.tree.leaves(stored.params["human"])[0]
+        assert np.abs(moved[d.name] - jax.tree.leaves(walking)[0]).max() > 1e-3
+    assert len({float(np.asarray(v).sum()) for v in moved.values()}) == len(moved)
+    # The curriculum reached its 0.6 rad floor at alpha 0.75 only; at 0.25 episodes stayed under its
+    # 150-step threshold, so the tolerance never left 1.2 rad.
+    tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
+    assert all(tolerance[f"weakness_0.75_seed{s}"] == pytest.approx(0.6) for s in range(3))
+    assert all(tolerance[f"weakness_0.25_seed{s}"] == pytest.approx(1.2) for s in range(3))
