@@ -8,6 +8,7 @@ row and figure exists (empty where that policy falls), and the study says so (`s
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -98,6 +99,10 @@ class StudyEvaluation:
     )
     """Per condition with more than one training seed, every seed's result (the first is the one in
     `evaluations`); `results.write_seed_table` turns them into Table 1 with confidence intervals."""
+    seed_evaluations: dict[Condition, tuple[evaluate_lib.ConditionEvaluation, ...]] = dataclasses.field(
+        default_factory=dict
+    )
+    """The same seeds' whole evaluations (falls, speed, source): `write_seed_summary`'s seeds.md/json."""
 
     @property
     def conditions(self) -> list[evaluate_lib.ConditionEvaluation]:
@@ -158,7 +163,7 @@ def evaluate_study(
         log(timing_line(ev))
         return ev
 
-    evaluations, sweeps, sources, by_seed = [], [], {}, {}
+    evaluations, sweeps, sources, by_seed, seed_evaluations = [], [], {}, {}, {}
     for cond in conditions:
         if cond not in runs:
             continue
@@ -170,12 +175,13 @@ def evaluate_study(
         sources[cond] = str(runs[cond])
         others = [Path(p) for p in (seed_runs or {}).get(cond, ()) if Path(p) != Path(runs[cond])]
         if others:
-            seeds = [evaluations[-1].conditions[0].result]
+            seeds = [evaluations[-1].conditions[0]]
             for other in others:
                 log(f"{cond.label}: evaluating seed run {other}")
                 loaded = checkpoint.policy_from_networks(checkpoint.restore_networks(other), env)
-                seeds.append(run(loaded, env, [cond.alpha], str(other)).conditions[0].result)
-            by_seed[cond] = tuple(seeds)
+                seeds.append(run(loaded, env, [cond.alpha], str(other)).conditions[0])
+            by_seed[cond] = tuple(c.result for c in seeds)
+            seed_evaluations[cond] = tuple(seeds)
     baseline = runs.get(Condition(1.0))
     if baseline is not None and len(sweep):
         networks = checkpoint.restore_networks(baseline)
@@ -203,7 +209,7 @@ def evaluate_study(
             sources.update({c.condition: "policy=zero" for c in keep})
     order = {c: i for i, c in enumerate(conditions)}
     evaluations.sort(key=lambda ev: min(order[c.condition] for c in ev.conditions))
-    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources, by_seed)
+    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources, by_seed, seed_evaluations)
 
 
 def timing_line(ev: evaluate_lib.Evaluation) -> str:
@@ -225,12 +231,51 @@ def write_study(study: StudyEvaluation, out_dir, *, video: bool = False) -> dict
     if study.by_seed:
         md, table = results_lib.write_seed_table(study.by_seed, out)
         written["table1_seeds.md"], written["table1_seeds.csv"] = md, table
+    if study.seed_evaluations:
+        written["seeds.md"], written["seeds.json"] = write_seed_summary(study.seed_evaluations, out)
     if study.conditions:
         written["directions.md"] = results_lib.write_directions(direction_values(study), out)
     if study.sweep_evaluations:
         swept = evaluate_lib.write_results(study.sweep_evaluations, out / "sweep", sweep=True)
         written.update({f"sweep/{k}": v for k, v in swept.items()})
     return written
+
+
+def write_seed_summary(seed_evaluations, out_dir) -> tuple[Path, Path]:
+    """seeds.json (every seed's `ConditionEvaluation.summary`, in seed order) and seeds.md: per condition
+    and training seed its falls, speed and issue 12's gait criteria, so that "every condition walks" is
+    checked seed by seed (Table 1's means over seeds would hide one seed that falls)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = {c.label: [e.summary() for e in seeds] for c, seeds in seed_evaluations.items()}
+    json_path = out / "seeds.json"
+    json_path.write_text(json.dumps(data, indent=1) + "\n")
+    names = [name for name, _, _ in results_lib.BASELINE_CRITERIA]
+    lines = [
+        "# Every training seed",
+        "",
+        "Per condition and seed: valid envs, falls within the evaluation, mean speed and the gait measures "
+        "of issue 12's healthy bar (* where outside it: falls <= 5 %, 1.0-1.4 m/s, toe-off 55-62 %, "
+        "|SI| < 10 %, r > 0.95). Issue 13 asks every condition for the falls alone; weakness is expected "
+        "to move the others.",
+        "",
+        "| condition | run | valid | falls | " + " | ".join(n.replace("|", "\\|") for n in names[1:])
+        + " | criteria met |",
+        "|" + "---|" * (len(names) + 4),
+    ]
+    for cond, seeds in seed_evaluations.items():
+        for e in seeds:
+            rows = results_lib.baseline_criteria(e.result, e.fall_rate)
+            cells = [f"{r['value']:.3f}" if r["criterion"].startswith("r ") else f"{r['value']:.2f}"
+                     if r["criterion"] == "speed" else f"{r['value']:.1f}" for r in rows[1:]]
+            cells = [c + ("" if r["met"] else "*") for c, r in zip(cells, rows[1:], strict=True)]
+            falls = f"{e.n_fallen}/{e.result.n_envs}" + ("" if rows[0]["met"] else "*")
+            met = f"{sum(r['met'] for r in rows)}/{len(rows)}"
+            lines.append(f"| {cond.label} | {Path(e.source).name} | {e.result.n_valid}/{e.result.n_envs} | "
+                         f"{falls} | " + " | ".join(cells) + f" | {met} |")
+    md_path = out / "seeds.md"
+    md_path.write_text("\n".join(lines) + "\n")
+    return md_path, json_path
 
 
 def direction_values(study: StudyEvaluation) -> dict[Condition, dict[str, float]]:

@@ -105,3 +105,44 @@ def _blank_result(cond):
         peak_force_sd=nan2, n_cycles=np.zeros(2), cycle_angles_mean=curves, cycle_angles_sd=curves,
         stance_force_mean=np.zeros((2, 5)), stance_force_sd=np.zeros((2, 5)),
     )  # fmt: skip
+
+
+def _condition_evaluation(cond, fell, speed, toe_off, si, r, source):
+    result = dataclasses.replace(
+        _blank_result(cond), speed=float(np.mean(speed)),
+        metrics={"toe_off_pct": np.array(toe_off), "rom_si": np.array(si), "corr": np.array(r),
+                 "stance_asym": np.array(0.0)})  # fmt: skip
+    n = len(fell)
+    per_env = {"fell": np.array(fell), "fall_time": np.where(fell, 2.0, np.nan), "diverged": np.zeros(n),
+               "distance": np.array(speed) * 20.0, "seed": np.arange(n), "speed": np.array(speed)}
+    return ev.ConditionEvaluation(result=result, per_env=per_env, curves=None, source=source)
+
+
+def test_the_seed_summary_gives_every_seeds_falls_and_criteria(tmp_path):
+    import json
+
+    cond = Condition(0.5)
+    walks = _condition_evaluation(cond, [False] * 4, [1.2, 1.1, 1.3, 1.2], [58.0, 57.0],
+                                  [0.02, -0.05, 0.01], [0.99, 0.97, 0.96], "runs/weakness_0.50_seed0")
+    falls = _condition_evaluation(cond, [True, False, True, False], [0.2, 0.9, 0.1, 0.8], [61.0, 54.0],
+                                  [0.02, 0.15, -0.3], [0.99, 0.9, 0.8], "runs/weakness_0.50_seed1")
+    md, js = study.write_seed_summary({cond: (walks, falls)}, tmp_path)
+    import re
+
+    def cells(line):  # markdown cells; "\|" is a pipe inside one
+        return [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip("|"))]
+
+    lines = md.read_text().splitlines()
+    rows = [cells(line) for line in lines if line.startswith("| alpha")]
+    header = cells(next(line for line in lines if line.startswith("| condition")))
+    first, second = (dict(zip(header, row, strict=True)) for row in rows)
+    assert first["run"] == "weakness_0.50_seed0" and first["falls"] == "0/4" and first["speed"] == "1.20"
+    assert first["|SI| knee"] == "5.0" and first["r ankle"] == "0.960" and first["criteria met"] == "10/10"
+    # 2 of 4 fell (50 % > 5 %); 0.50 m/s; right toe-off 54 < 55; knee 15 %, ankle 30 %; r 0.9 and 0.8.
+    assert second["falls"] == "2/4*" and second["speed"] == "0.50*" and second["toe-off right"] == "54.0*"
+    assert second["|SI| knee"] == "15.0*" and second["|SI| ankle"] == "30.0*" and second["r knee"] == "0.900*"
+    assert second["criteria met"] == "3/10"  # toe-off left, SI hip and r hip
+    data = json.loads(js.read_text())
+    assert [s["source"] for s in data["alpha=0.50"]] == [f"runs/weakness_0.50_seed{i}" for i in (0, 1)]
+    assert [s["fall_rate"] for s in data["alpha=0.50"]] == [0.0, 0.5]
+    assert data["alpha=0.50"][1]["n_fallen"] == 2 and data["alpha=0.50"][1]["fall_time_mean"] == 2.0
