@@ -460,10 +460,13 @@ def evaluate_parser() -> argparse.ArgumentParser:
     src.add_argument(
         "--study",
         type=Path,
+        nargs="+",
         metavar="DIR",
-        help="a study folder (python -m mjx_gait.train --study): its run per condition, the zero policy "
-        "where it has none; --condition picks the conditions (default the paper's five), --sweep runs the "
-        "alpha-1 run at those strengths into DIR/sweep of --output-dir",
+        help="study folders (python -m mjx_gait.train --study, or the member runs of train "
+        "--alphas/--seeds): the runs directly in them, per condition (every seed), each condition from "
+        "the first DIR that holds it (e.g. results/study/weakness results/study/exo results); the zero "
+        "policy where none does; --condition picks the conditions (default the paper's five), --sweep "
+        "runs the alpha-1 run at those strengths into the sweep folder of --output-dir",
     )
     p.add_argument(
         "--condition",
@@ -532,8 +535,9 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
     for path in args.checkpoint or ():
         if not Path(path).exists():
             parser.error(f"--checkpoint {path}: no such file or directory")
-    if args.study is not None and not args.study.is_dir():
-        parser.error(f"--study {args.study}: no such directory")
+    for folder in args.study or ():
+        if not folder.is_dir():
+            parser.error(f"--study {folder}: no such directory")
     out = args.output_dir
     if out.exists() and not out.is_dir():
         parser.error(f"output directory {str(out)!r} is a file")

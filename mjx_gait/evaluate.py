@@ -846,9 +846,9 @@ def _run_study(args: argparse.Namespace, alphas, metrics_config) -> int:
 
     conditions = [Condition.parse(c) for c in args.condition] if args.condition else list(paper.CONDITIONS)
     sweep = [] if alphas is None else [float(a) for a in alphas]
-    study_dir, runs = study.find_study([args.study])
-    seed_runs = study.study_seed_runs(study_dir) if study_dir is not None else {}
-    print(study.study_note(study_dir or args.study, runs, conditions, sweep))
+    seed_runs = study.merged_seed_runs(args.study)
+    runs = {cond: paths[0] for cond, paths in seed_runs.items()}
+    print(study.study_note(", ".join(str(d) for d in args.study), runs, conditions, sweep))
     _cli.enable_compilation_cache()
     evaluated = study.evaluate_study(
         runs, conditions, sweep, args.n_envs, args.seconds, metrics_config=metrics_config, seed=args.seed,

@@ -75,6 +75,16 @@ def study_seed_runs(base: Path) -> dict[Condition, list[Path]]:
     return {cond: [r for r in runs if _seed_group(r) == _seed_group(runs[0])] for cond, runs in found.items()}
 
 
+def merged_seed_runs(bases: Sequence[str | os.PathLike]) -> dict[Condition, list[Path]]:
+    """`study_seed_runs` of several folders: each condition's runs from the first folder that holds it
+    (stage 2's members in one, stage 3's in another, the baseline in a third)."""
+    merged: dict[Condition, list[Path]] = {}
+    for base in bases:
+        for cond, runs in study_seed_runs(Path(base)).items():
+            merged.setdefault(cond, runs)
+    return merged
+
+
 def _seed_group(run_dir: Path) -> str:
     return re.sub(r"_seed\d+$", "", run_dir.name)
 
@@ -295,7 +305,8 @@ def _finite_mean(values) -> float:
 
 
 def study_note(
-    study_dir: Path | None, runs: Mapping[Condition, Path], conditions: Sequence[Condition], sweep, header=""
+    study_dir: Path | str | None, runs: Mapping[Condition, Path], conditions: Sequence[Condition], sweep,
+    header="",
 ) -> str:
     """What a study evaluation covers: the checkpoints found, and a clear note for conditions without one."""
     lines = [header] if header else []

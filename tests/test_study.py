@@ -146,3 +146,30 @@ def test_the_seed_summary_gives_every_seeds_falls_and_criteria(tmp_path):
     assert [s["source"] for s in data["alpha=0.50"]] == [f"runs/weakness_0.50_seed{i}" for i in (0, 1)]
     assert [s["fall_rate"] for s in data["alpha=0.50"]] == [0.0, 0.5]
     assert data["alpha=0.50"][1]["n_fallen"] == 2 and data["alpha=0.50"][1]["fall_time_mean"] == 2.0
+
+
+def test_several_study_folders_give_each_condition_from_the_first_that_holds_it(tmp_path, monkeypatch):
+    import json
+
+    monkeypatch.setattr(study.checkpoint, "latest_metadata", lambda run_dir: {"iteration": 1})
+    stage2, stage3 = tmp_path / "weakness", tmp_path / "exo"
+    for base, name, alpha, exo in ((stage2, "weakness_0.50_seed0", 0.5, False),
+                                   (stage2, "weakness_0.50_seed1", 0.5, False),
+                                   (stage2, "weakness_0.25_seed0", 0.25, False),
+                                   (stage3, "exo_0.50_seed0", 0.5, True),
+                                   (stage3, "weakness_0.25_seed0", 0.25, False)):  # a later copy
+        (base / name).mkdir(parents=True)
+        (base / name / "run_config.json").write_text(json.dumps({"env": {"alpha": alpha, "exo": exo}}))
+    merged = study.merged_seed_runs([stage2, stage3, RESULTS])
+    assert merged[Condition(0.5)] == [stage2 / "weakness_0.50_seed0", stage2 / "weakness_0.50_seed1"]
+    assert merged[Condition(0.25)] == [stage2 / "weakness_0.25_seed0"]
+    assert merged[Condition(0.5, exo=True)] == [stage3 / "exo_0.50_seed0"]
+    assert merged[Condition(1.0)] == [RESULTS / "baseline"]
+    assert study.merged_seed_runs([stage3, stage2])[Condition(0.25)] == [stage3 / "weakness_0.25_seed0"]
+
+
+def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--study", str(RESULTS), str(tmp_path / "nope"), "--output-dir", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
