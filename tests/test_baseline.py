@@ -304,3 +304,38 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
     assert all(tolerance[f"weakness_0.75_seed{s}"] == pytest.approx(0.6) for s in range(3))
     assert all(tolerance[f"weakness_0.25_seed{s}"] == pytest.approx(1.2) for s in range(3))
+
+
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member():
+    """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
+    (/tmp/init/weakness: a copy of results/study/weakness), the human actor, critic and normalizer
+    copied, the exo actor new and near zero torque, the curriculum from 0.7 rad at stage 2's pace."""
+    from mjx_gait import _cli, train, train_batched
+    from mjx_gait.env import GaitEnv
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["exo"]
+    argv[argv.index("--init-checkpoint") + 1] = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", "jax", "--output-dir", "unused"])
+    _cli.check_train_args(parser, args)
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, 0.5, True,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, [0.5], [0, 1, 2])
+    assert [train_batched.member_name(m) for m in members] == [f"exo_0.50_seed{s}" for s in range(3)]
+    weakness = json.loads((STUDY_WEAKNESS / "weakness_0.50_seed0" / "run_config.json").read_text())["env"]
+    for seed, member in enumerate(members):
+        assert member.env.exo and member.env.alpha_value == 0.5 and member.stage == "exo"
+        assert member.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
+        # Stage 2's pace, (0.6 - 1.2) / 8M per env step, over the shorter span 0.7 -> 0.6.
+        pace = (member.env.max_joint_error - member.env.max_joint_error_start) / member.env.curriculum_steps
+        assert pace == pytest.approx((weakness["max_joint_error"] - weakness["max_joint_error_start"])
+                                     / weakness["curriculum_steps"], rel=1e-6)
+        env = GaitEnv(member.env)
+        params, normalizer = train._transfer(member, env, lambda message: None)
+        source = checkpoint.restore_networks(STUDY_WEAKNESS / f"weakness_0.50_seed{seed}")
+        jax.tree.map(np.testing.assert_array_equal, params["human"], source.params["human"])
+        assert "exo" not in params  # newly initialized by the run
+    # The fresh exo actor: the walk preset's, about -4 N·m on average (tests/test_ppo.py derives it).
+    net = members[0].ppo.network
+    assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": -2.0}
