@@ -183,7 +183,8 @@ def collect(args) -> Path:
     for name in variants:
         # A run, or a batched variant (`train --alphas ... --seeds N`): one curve per member run in it,
         # named <variant>--<member>.
-        runs = {name: root / name} if (root / name / "run_config.json").is_file() else {
+        single = any((root / name / f).is_file() for f in ("run_config.json", "progress.csv"))
+        runs = {name: root / name} if single else {
             f"{name}--{d.name}": d for d in sorted((root / name).glob("*/"))
             if (d / "run_config.json").is_file()}
         for curve, run_dir in runs.items():
@@ -191,7 +192,9 @@ def collect(args) -> Path:
             if progress.is_file():
                 shutil.copy(progress, out / f"{curve}.csv")
                 found[curve] = len(read_csv(progress))
-            shutil.copy(run_dir / "run_config.json", out / f"{curve}.run_config.json")
+            config = run_dir / "run_config.json"
+            if config.is_file():
+                shutil.copy(config, out / f"{curve}.run_config.json")
     (out / "sweep.json").write_text(json.dumps(
         {"name": args.name, "device": device, "collected_utc": datetime.datetime.now(datetime.UTC)
          .isoformat(timespec="seconds"), "variants": variants, "iterations": found,
