@@ -238,10 +238,14 @@ def _normalized(normalizer, critic_obs, clip):
 
 
 @pytest.mark.skipif(not WALKING.is_dir(), reason="no committed walking baseline")
-@pytest.mark.parametrize("variant,n_seeds,num_envs", [("weakness", 3, 2048), ("weakness1", 1, 4096)])
-def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_seeds, num_envs):
+@pytest.mark.parametrize("variant,n_seeds,num_envs,alphas", [
+    ("weakness", 3, 2048, (0.75, 0.5, 0.25)), ("weakness1", 1, 4096, (0.75, 0.5, 0.25)),
+    ("control", 3, 2048, (1.0,)),
+])
+def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_seeds, num_envs, alphas):
     """benchmarks/sweeps/study.json: one program for alpha 0.75, 0.5 and 0.25 (x seeds), every member from
-    results/baseline's networks, under the per-joint curriculum restarted at 1.2 rad."""
+    results/baseline's networks, under the per-joint curriculum restarted at 1.2 rad; `control`, the same
+    protocol at alpha 1 (alpha 1's seeds, with the weak conditions' extra training)."""
     from mjx_gait import _cli, train, train_batched
     from mjx_gait.env import GaitEnv
 
@@ -253,9 +257,8 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
     run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
                                  args.init_checkpoint)
     members = train_batched.member_configs(run, args.alphas, list(range(args.seed, args.seed + n_seeds)))
-    assert [(m.env.alpha_value, m.seed) for m in members] == [
-        (a, s) for a in (0.75, 0.5, 0.25) for s in range(n_seeds)]
-    assert [train_batched.member_name(m) for m in members][:1] == ["weakness_0.75_seed0"]
+    assert [(m.env.alpha_value, m.seed) for m in members] == [(a, s) for a in alphas for s in range(n_seeds)]
+    assert [train_batched.member_name(m) for m in members][:1] == [f"weakness_{alphas[0]:.2f}_seed0"]
     first = members[0]
     assert first.stage == "weakness" and not first.env.exo and first.ppo.mirror_coef == 0.0
     assert first.ppo.num_envs == num_envs and first.env.termination == "any"
