@@ -173,3 +173,47 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
         ev.main(["--study", str(RESULTS), str(tmp_path / "nope"), "--output-dir", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
+
+
+STUDY_262 = RESULTS / "study" / "eval_262_cpu"  # stage 2 at iteration 262 and the baseline (32 x 20 s, CPU)
+
+
+@pytest.mark.skipif(not STUDY_262.is_dir(), reason="no committed study evaluation")
+def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold():
+    """Issue 13's check on the committed results: the directions recomputed from results.json and
+    seeds.json (the mean over seeds where there are several, as directions.md states them)."""
+    import json
+
+    data = json.loads((STUDY_262 / "results.json").read_text())
+    pooled = {Condition.parse(c["condition"]): c for c in data["conditions"]}
+    seeds = json.loads((STUDY_262 / "seeds.json").read_text())
+    assert sorted(seeds) == ["alpha=0.25", "alpha=0.50", "alpha=0.75"]
+    assert all(len(runs) == 3 for runs in seeds.values())
+    assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
+    assert pooled[Condition(1.0)]["source"] == "results/baseline"
+    # Every seed of 0.75 and 0.5 walks the 20 s; at 0.25 8, 4 and 15 of 32 envs fall: the issue's "every
+    # condition walks" does not hold yet at 0.25.
+    falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
+    assert falls == {"alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0], "alpha=0.25": [8, 4, 15]}
+    assert pooled[Condition(1.0)]["n_fallen"] == 0
+    values = {Condition(1.0): results_lib.direction_values(results_lib.ConditionResult.from_dict(
+        pooled[Condition(1.0)]))}
+    for label, runs in seeds.items():
+        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
+        values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+    checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
+    assert checked == {
+        "|ankle ROM SI| grows with weakness": True,  # 0.02, 3.3, 7.8, 10.3 %
+        "ankle r falls with weakness": True,  # 0.992, 0.990, 0.984, 0.984: by less than 0.01
+        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.71 m/s (seed means)
+        # left share 0.55, 0.55, 0.51, 0.52
+        "peak force shifts to the left leg with weakness (left share of L + R)": False,
+        "the exo at alpha 0.5 lowers |ankle ROM SI|": None,  # stage 3 has not run
+        "the exo at alpha 0.5 raises ankle r": None,
+    }
+    words = {True: "holds", False: "does not hold", None: "not measured"}
+    table = (STUDY_262 / "directions.md").read_text()
+    for claim, holds in checked.items():
+        row = next(line for line in table.splitlines() if f"| {claim} |" in line)
+        ours = row.split(f"| {claim} |", 1)[1].split("|")[0].strip()  # the cell after the claim
+        assert ours == words[holds], row
