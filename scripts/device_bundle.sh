@@ -4,7 +4,8 @@
 # puts warp's first part beside the wheels and gives up once the wheels and the tree leave no room for it
 # (a 9.8 MB tree did). This script reads the same cache and, when that happens, gives the wheels calls of
 # their own (as many as they need once the tree grows: an 11.7 MB tree left 53.3 MB of a call's 64 MiB for
-# 54.2 MB of wheels) and warp-lang the calls after them. It prints the calls to make.
+# 54.2 MB of wheels; a wheel larger than what a call leaves is cut into parts, as mujoco's 26.7 MB would be
+# beside a tree over 38 MB) and warp-lang the calls after them. It prints the calls to make.
 #   PYTHON=.venv/bin/python scripts/device_bundle.sh
 # BUNDLE_DIR (default: the checkout) receives .whl/ and .dw/; SHARED_BUNDLE and CALL_LIMIT (bytes a call
 # carries) are there for the tests.
@@ -19,20 +20,34 @@ warp=$cache/warp-$wv.tar.xz
 [ -f "$warp" ] && ls "$cache"/whl/*.whl >/dev/null || { echo "no bundle cache in $cache"; exit 1; }
 limit=${CALL_LIMIT:-$((64 * 1024 * 1024))}
 room=$((limit - tree - 2 * 1024 * 1024))  # the tree travels with every call; 2 MiB to spare
-biggest=$(ls -S "$cache"/whl/*.whl | head -1)
-((room > 0 && $(stat -c %s "$biggest") <= room)) || {  # refused before an earlier split is touched
-  echo "the largest wheel ($(basename "$biggest"), $(stat -c %s "$biggest") bytes) and the tree ($tree bytes) exceed one call"
-  exit 1; }
+((room > 0)) || {  # refused before an earlier split is touched
+  echo "the tree ($tree bytes) leaves no room in a call of $limit bytes"; exit 1; }
 rm -rf .whl .dw
-# The wheels in groups that each fit a call (first fit, largest first): .whl/g1, .whl/g2, ...
-used=()
+# The wheels in groups that each fit a call (first fit, largest first): .whl/g1, .whl/g2, ...; a wheel
+# larger than a call is cut into parts of its own (.whl/b<j>p<k>), put together again before the install.
+used=(); big=()
 for f in $(ls -S "$cache"/whl/*.whl); do
   size=$(stat -c %s "$f"); g=0
+  if ((size > room)); then big+=("$f"); continue; fi
   while ((g < ${#used[@]})) && ((used[g] + size > room)); do g=$((g + 1)); done
   ((g < ${#used[@]})) && used[g]=$((used[g] + size)) || used+=("$size")
   mkdir -p ".whl/g$((g + 1))"; cp "$f" ".whl/g$((g + 1))/"
 done
-nw=${#used[@]}
+calls=(); joins=""
+for ((j = 1; j <= ${#big[@]}; j++)); do
+  f=${big[j - 1]}; size=$(stat -c %s "$f"); off=0; k=1; pieces=""
+  while [ "$off" -lt "$size" ]; do
+    mkdir -p ".whl/b${j}p$k"
+    dd if="$f" of=".whl/b${j}p$k/part" bs=1M iflag=skip_bytes,count_bytes skip="$off" count="$room" status=none
+    calls+=(".whl/b${j}p$k|cp .whl/b${j}p$k/part /tmp/wb/$j.$k"); pieces+=" /tmp/wb/$j.$k"
+    off=$((off + room)); k=$((k + 1))
+  done
+  for ((q = 1; q < k; q++)); do cat ".whl/b${j}p$q/part"; done | cmp -s - "$f" || {
+    echo "the parts do not add up to $f"; exit 1; }
+  joins+="cat$pieces > /tmp/whl/$(basename "$f") && "
+done
+for ((g = 1; g <= ${#used[@]}; g++)); do calls+=(".whl/g$g|cp .whl/g$g/*.whl /tmp/whl/"); done
+nw=${#calls[@]}
 total=$(stat -c %s "$warp"); off=0; i=1
 while [ "$off" -lt "$total" ]; do
   mkdir -p ".dw/p$i"
@@ -41,11 +56,12 @@ while [ "$off" -lt "$total" ]; do
 done
 n=$((i - 1))
 for ((k = 1; k <= n; k++)); do cat ".dw/p$k/part"; done | cmp -s - "$warp" || { echo "the parts do not add up to $warp"; exit 1; }
-echo "wheels $(du -sh .whl | cut -f1) in $nw group(s); warp-lang $wv in $n parts; working tree $tree bytes; $((nw + n)) calls:"
+echo "wheels $(du -sh .whl | cut -f1) in ${#used[@]} group(s) and ${#big[@]} cut into parts; warp-lang $wv in $n parts; working tree $tree bytes; $((nw + n)) calls:"
 for ((k = 1; k <= nw; k++)); do
-  echo "Call $k, carry [\".whl/g$k\"]:"
-  install=""; ((k == nw)) && install=" && python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site /tmp/whl/*.whl"
-  echo "  set -e; mkdir -p /tmp/whl /tmp/wp && cp .whl/g$k/*.whl /tmp/whl/$install"
+  entry=${calls[k - 1]}
+  echo "Call $k, carry [\"${entry%%|*}\"]:"
+  install=""; ((k == nw)) && install=" && ${joins}python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site /tmp/whl/*.whl"
+  echo "  set -e; mkdir -p /tmp/whl /tmp/wp /tmp/wb && ${entry#*|}$install"
 done
 for ((k = 1; k < n; k++)); do echo "Call $((nw + k)), carry [\".dw/p$k\"]:"; echo "  cp .dw/p$k/part /tmp/wp/$k"; done
 echo "Call $((nw + n)), carry [\".dw/p$n\"], then yours:"

@@ -1,6 +1,6 @@
 """scripts/device_bundle.sh: when the tracked tree leaves warp-lang no room beside the wheels, the wheels go
-in groups of their own and warp-lang's archive is cut into parts, each fitting one call with the tree. Bytes
-only (seconds)."""
+in groups of their own (a wheel larger than a call in parts) and warp-lang's archive is cut into parts,
+each fitting one call with the tree. Bytes only (seconds)."""
 
 import os
 import subprocess
@@ -66,12 +66,39 @@ def test_wheels_that_outgrow_a_call_go_in_groups_and_the_last_installs_them_all(
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="bash script")
-def test_a_wheel_that_leaves_no_room_is_refused_with_its_size_and_the_last_split_kept(tmp_path):
+def test_a_wheel_larger_than_a_call_is_cut_into_parts_and_put_together_before_the_install(tmp_path):
+    # A 2300-byte wheel beside room for 1000 (mujoco's 26.7 MB once the tree passes 38 MB): 3 parts.
+    cache = tmp_path / "cache"
+    result, out, _ = _run(tmp_path, room=1000, wheels=(2300, 400))
+    assert result.returncode == 0, result.stdout + result.stderr
+    wheel = (cache / "whl" / "pkg0-1.0-py3-none-any.whl").read_bytes()
+    parts = [out / ".whl" / f"b1p{k}" / "part" for k in (1, 2, 3)]
+    assert [p.stat().st_size for p in parts] == [1000, 1000, 300] and not (out / ".whl" / "b1p4").exists()
+    assert b"".join(p.read_bytes() for p in parts) == wheel
+    assert sorted(f.name for f in (out / ".whl" / "g1").iterdir()) == ["pkg1-1.0-py3-none-any.whl"]
+    calls = result.stdout.split("Call ")[1:]
+    assert [c.split(",")[0] for c in calls] == [str(k) for k in range(1, 8)]  # 3 parts, 1 group, warp 3
+    assert calls[0].startswith('1, carry [".whl/b1p1"]') and "cp .whl/b1p1/part /tmp/wb/1.1" in calls[0]
+    assert calls[2].startswith('3, carry [".whl/b1p3"]') and "pip install" not in calls[2]
+    # The last wheel call joins the parts in order, then installs every wheel.
+    assert calls[3].startswith('4, carry [".whl/g1"]')
+    joined = "cat /tmp/wb/1.1 /tmp/wb/1.2 /tmp/wb/1.3 > /tmp/whl/pkg0-1.0-py3-none-any.whl && python3 -m pip"
+    assert joined in calls[3]
+    # The printed commands, run here against stand-ins of the machine's folders, rebuild the wheel.
+    device = tmp_path / "device"
+    script = "\n".join(line.strip() for c in calls[:4] for line in c.splitlines()[1:2])
+    script = script.replace("/tmp/", f"{device}/").replace("python3 -m pip install", "true")
+    subprocess.run(["bash", "-c", script], cwd=out, check=True, timeout=60)
+    assert (device / "whl" / "pkg0-1.0-py3-none-any.whl").read_bytes() == wheel
+    assert (device / "whl" / "pkg1-1.0-py3-none-any.whl").is_file()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="bash script")
+def test_a_tree_that_leaves_no_room_is_refused_and_the_last_split_kept(tmp_path):
     out = tmp_path / "bundle"
     (out / ".dw" / "p1").mkdir(parents=True)
     (out / ".dw" / "p1" / "part").write_bytes(b"earlier")
-    result, out, _ = _run(tmp_path, room=400)
+    result, out, _ = _run(tmp_path, room=0)
     assert result.returncode == 1
-    assert "the largest wheel (pkg0-1.0-py3-none-any.whl, 500 bytes)" in result.stdout
-    assert "exceed one call" in result.stdout
+    assert "leaves no room in a call of" in result.stdout
     assert (out / ".dw" / "p1" / "part").read_bytes() == b"earlier"  # refused before anything is removed
