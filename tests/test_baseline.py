@@ -312,8 +312,8 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
 def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member():
     """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
-    (/tmp/init/weakness: a copy of results/study/weakness), the human actor, critic and normalizer
-    copied, the exo actor new and near zero torque, the curriculum from 0.7 rad at stage 2's pace."""
+    (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
+    near zero torque, the curriculum from 0.7 rad at stage 2's pace."""
     from mjx_gait import _cli, train, train_batched
     from mjx_gait.env import GaitEnv
 
