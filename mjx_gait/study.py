@@ -104,15 +104,17 @@ class StudyEvaluation:
     evaluations: tuple[evaluate_lib.Evaluation, ...]
     sweep_evaluations: tuple[evaluate_lib.Evaluation, ...]
     sources: dict[Condition, str]
-    by_seed: dict[Condition, tuple[results_lib.ConditionResult, ...]] = dataclasses.field(
-        default_factory=dict
-    )
-    """Per condition with more than one training seed, every seed's result (the first is the one in
-    `evaluations`); `results.write_seed_table` turns them into Table 1 with confidence intervals."""
     seed_evaluations: dict[Condition, tuple[evaluate_lib.ConditionEvaluation, ...]] = dataclasses.field(
         default_factory=dict
     )
-    """The same seeds' whole evaluations (falls, speed, source): `write_seed_summary`'s seeds.md/json."""
+    """Per condition with more than one training seed, every seed's evaluation (the first is the one in
+    `evaluations`): `write_seed_summary`'s seeds.md/json, and `by_seed`."""
+
+    @property
+    def by_seed(self) -> dict[Condition, tuple[results_lib.ConditionResult, ...]]:
+        """Every seed's result, per condition with several: `results.write_seed_table` turns them into
+        Table 1 with confidence intervals."""
+        return {cond: tuple(e.result for e in seeds) for cond, seeds in self.seed_evaluations.items()}
 
     @property
     def conditions(self) -> list[evaluate_lib.ConditionEvaluation]:
@@ -173,7 +175,7 @@ def evaluate_study(
         log(timing_line(ev))
         return ev
 
-    evaluations, sweeps, sources, by_seed, seed_evaluations = [], [], {}, {}, {}
+    evaluations, sweeps, sources, seed_evaluations = [], [], {}, {}
     for cond in conditions:
         if cond not in runs:
             continue
@@ -190,7 +192,6 @@ def evaluate_study(
                 log(f"{cond.label}: evaluating seed run {other}")
                 loaded = checkpoint.policy_from_networks(checkpoint.restore_networks(other), env)
                 seeds.append(run(loaded, env, [cond.alpha], str(other)).conditions[0])
-            by_seed[cond] = tuple(c.result for c in seeds)
             seed_evaluations[cond] = tuple(seeds)
     baseline = runs.get(Condition(1.0))
     if baseline is not None and len(sweep):
@@ -219,7 +220,7 @@ def evaluate_study(
             sources.update({c.condition: "policy=zero" for c in keep})
     order = {c: i for i, c in enumerate(conditions)}
     evaluations.sort(key=lambda ev: min(order[c.condition] for c in ev.conditions))
-    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources, by_seed, seed_evaluations)
+    return StudyEvaluation(tuple(evaluations), tuple(sweeps), sources, seed_evaluations)
 
 
 def timing_line(ev: evaluate_lib.Evaluation) -> str:
@@ -276,9 +277,9 @@ def write_seed_summary(seed_evaluations, out_dir) -> tuple[Path, Path]:
     for cond, seeds in seed_evaluations.items():
         for e in seeds:
             rows = results_lib.baseline_criteria(e.result, e.fall_rate)
-            cells = [f"{r['value']:.3f}" if r["criterion"].startswith("r ") else f"{r['value']:.2f}"
-                     if r["criterion"] == "speed" else f"{r['value']:.1f}" for r in rows[1:]]
-            cells = [c + ("" if r["met"] else "*") for c, r in zip(cells, rows[1:], strict=True)]
+            digits = {"speed": 2, "r": 3}  # the rest (toe-off, SI: %) to one decimal
+            cells = [f"{r['value']:.{digits.get(r['criterion'].split()[0], 1)}f}" + ("" if r["met"] else "*")
+                     for r in rows[1:]]
             falls = f"{e.n_fallen}/{e.result.n_envs}" + ("" if rows[0]["met"] else "*")
             met = f"{sum(r['met'] for r in rows)}/{len(rows)}"
             lines.append(f"| {cond.label} | {Path(e.source).name} | {e.result.n_valid}/{e.result.n_envs} | "

@@ -30,6 +30,14 @@ def _committed(path=EVAL_CPU):
     return results.ConditionResult.from_dict(data), data["fall_rate"]
 
 
+def _as_in_table1(rows):
+    """Speed, toe-off L / R, |SI| hip / knee / ankle and r hip / knee / ankle as table1.md rounds them."""
+    return (round(rows["speed"]["value"], 2),
+            [round(rows[f"toe-off {leg}"]["value"], 1) for leg in ("left", "right")],
+            [round(rows[f"|SI| {j}"]["value"], 1) for j in ("hip", "knee", "ankle")],
+            [round(rows[f"r {j}"]["value"], 3) for j in ("hip", "knee", "ankle")])
+
+
 @pytest.mark.skipif(not EVAL_CPU.is_file(), reason="no committed evaluation")
 def test_criteria_of_the_committed_evaluation_by_hand():
     result, fall_rate = _committed()
@@ -126,10 +134,7 @@ def test_the_walking_baseline_meets_every_criterion_and_is_the_best_of_the_late_
     result, fall_rate = _committed(BASELINE_CPU)
     rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
     assert all(r["met"] and r["shortfall"] == 0.0 for r in rows.values())
-    assert round(rows["speed"]["value"], 2) == 1.20
-    assert [round(rows[f"toe-off {leg}"]["value"], 1) for leg in ("left", "right")] == [58.5, 58.6]
-    assert [round(rows[f"|SI| {j}"]["value"], 1) for j in ("hip", "knee", "ankle")] == [2.6, 2.5, 0.2]
-    assert [round(rows[f"r {j}"]["value"], 3) for j in ("hip", "knee", "ankle")] == [0.996, 0.989, 0.991]
+    assert _as_in_table1(rows) == (1.20, [58.5, 58.6], [2.6, 2.5, 0.2], [0.996, 0.989, 0.991])
     # The pooled figures against the per-env arrays written beside them: no env fell, and the speed is
     # the mean of the 32 envs' own (two of them slowed to about 0.6 m/s).
     per_env = np.load(BASELINE_CPU.parent / "per_env.npz")
@@ -159,10 +164,7 @@ def test_the_walking_baseline_meets_every_criterion_on_the_gpu_as_on_the_cpu():
     result, fall_rate = _committed(BASELINE_GPU)
     rows = {r["criterion"]: r for r in results.baseline_criteria(result, fall_rate)}
     assert all(r["met"] and r["shortfall"] == 0.0 for r in rows.values())
-    assert round(rows["speed"]["value"], 2) == 1.17
-    assert [round(rows[f"toe-off {leg}"]["value"], 1) for leg in ("left", "right")] == [58.4, 58.7]
-    assert [round(rows[f"|SI| {j}"]["value"], 1) for j in ("hip", "knee", "ankle")] == [2.6, 1.7, 0.0]
-    assert [round(rows[f"r {j}"]["value"], 3) for j in ("hip", "knee", "ankle")] == [0.996, 0.990, 0.992]
+    assert _as_in_table1(rows) == (1.17, [58.4, 58.7], [2.6, 1.7, 0.0], [0.996, 0.990, 0.992])
     per_env = np.load(BASELINE_GPU.parent / "per_env.npz")
     speed = per_env["alpha=1.00/speed"]
     assert speed.shape == (32,) and not per_env["alpha=1.00/fell"].any()
