@@ -46,6 +46,19 @@ def study_candidates() -> list[Path]:
     return [root / "results" / "study", root / "results", root / "runs" / "study"]
 
 
+def study_folders() -> list[Path]:
+    """The folders a study is read from by default, in the order `merged_seed_runs` takes them:
+    `$MJX_GAIT_STUDY_DIR` alone where it is set, else every subfolder of `results/study` (one per stage, in
+    name order: `control`, `exo`, `weakness`), then `study_candidates()`; so alpha 1 comes from stage 2's
+    control where it has run, else from `results/baseline`."""
+    candidates = study_candidates()
+    if os.environ.get(STUDY_VARIABLE):
+        return candidates
+    stages = candidates[0]
+    found = sorted(p for p in stages.iterdir() if p.is_dir()) if stages.is_dir() else []
+    return [*found, *candidates]
+
+
 def find_study(paths: Sequence[str | os.PathLike] | None = None) -> tuple[Path | None, dict[Condition, Path]]:
     """The first of `paths` (default `study_candidates()`) holding run directories with a checkpoint, and
     its runs by condition (from each run's stored config: alpha and exo); (None, {}) where none does."""

@@ -217,3 +217,31 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         row = next(line for line in table.splitlines() if f"| {claim} |" in line)
         ours = row.split(f"| {claim} |", 1)[1].split("|")[0].strip()  # the cell after the claim
         assert ours == words[holds], row
+
+
+def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
+    import json
+
+    monkeypatch.delenv(study.STUDY_VARIABLE, raising=False)
+    monkeypatch.setattr(study, "repo_root", lambda start=None: tmp_path)
+    monkeypatch.setattr(study.checkpoint, "latest_metadata", lambda run_dir: {"iteration": 1})
+    assert study.study_folders() == [tmp_path / "results" / "study", tmp_path / "results",
+                                     tmp_path / "runs" / "study"]
+    runs = (("results/baseline", 1.0, False), ("results/study/control/weakness_1.00_seed0", 1.0, False),
+            ("results/study/control/weakness_1.00_seed1", 1.0, False),
+            ("results/study/weakness/weakness_0.50_seed0", 0.5, False),
+            ("results/study/exo/exo_0.50_seed0", 0.5, True))
+    for name, alpha, exo in runs:
+        (tmp_path / name).mkdir(parents=True)
+        (tmp_path / name / "run_config.json").write_text(json.dumps({"env": {"alpha": alpha, "exo": exo}}))
+    (tmp_path / "results" / "study" / "eval_cpu").mkdir()  # an evaluation's folder: no runs, no harm
+    stages = tmp_path / "results" / "study"
+    assert study.study_folders()[:4] == [stages / "control", stages / "eval_cpu", stages / "exo",
+                                         stages / "weakness"]
+    merged = study.merged_seed_runs(study.study_folders())
+    assert merged[Condition(1.0)] == [stages / "control" / "weakness_1.00_seed0",
+                                      stages / "control" / "weakness_1.00_seed1"]
+    assert merged[Condition(0.5)] == [stages / "weakness" / "weakness_0.50_seed0"]
+    assert merged[Condition(0.5, exo=True)] == [stages / "exo" / "exo_0.50_seed0"]
+    monkeypatch.setenv(study.STUDY_VARIABLE, str(stages / "exo"))
+    assert study.study_folders() == [stages / "exo"]
