@@ -27,6 +27,7 @@ STAGES = config.STAGES
 IMPLS = ("jax", "warp")
 PRESETS = tuple(sorted(config.PRESET_EPISODE_LENGTHS))
 POLICIES = ("passive", "zero")
+TRAINED = "trained"  # evaluate --study --condition trained: the conditions the folders hold
 RUN_DEFAULTS = {
     f.name: f.default for f in dataclasses.fields(config.RunConfig) if f.default is not dataclasses.MISSING
 }
@@ -473,7 +474,8 @@ def evaluate_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="LABEL",
         help="condition labels such as alpha=0.50 or alpha=0.50+exo: one per checkpoint (default: its stored "
-        "config), or the conditions to run --policy on (default alpha=1.00)",
+        "config), or the conditions to run --policy on (default alpha=1.00); with --study, `trained` takes "
+        "the conditions its folders hold",
     )
     p.add_argument("--output-dir", required=True, type=Path, metavar="DIR", help="folder for the results")
     p.add_argument(
@@ -525,7 +527,10 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             alphas = parse_sweep(args.sweep)
         except ValueError as err:
             parser.error(str(err))
-    if args.condition:
+    if args.condition == [TRAINED]:
+        if not args.study:
+            parser.error(f"--condition {TRAINED}: only with --study (the conditions its folders hold)")
+    elif args.condition:
         try:
             labels = [Condition.parse(c) for c in args.condition]
         except ValueError as err:

@@ -844,9 +844,17 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas
 def _run_study(args: argparse.Namespace, alphas, metrics_config) -> int:
     from mjx_gait import study
 
-    conditions = [Condition.parse(c) for c in args.condition] if args.condition else list(paper.CONDITIONS)
-    sweep = [] if alphas is None else [float(a) for a in alphas]
     seed_runs = study.merged_seed_runs(args.study)
+    if args.condition == [_cli.TRAINED]:
+        conditions = sorted(seed_runs, key=lambda c: (-c.alpha, c.exo))
+        if not conditions:
+            folders = " ".join(map(str, args.study))
+            raise SystemExit(f"--condition {_cli.TRAINED}: no run with a checkpoint in --study {folders}")
+    elif args.condition:
+        conditions = [Condition.parse(c) for c in args.condition]
+    else:
+        conditions = list(paper.CONDITIONS)
+    sweep = [] if alphas is None else [float(a) for a in alphas]
     runs = {cond: paths[0] for cond, paths in seed_runs.items()}
     print(study.study_note(", ".join(str(d) for d in args.study), runs, conditions, sweep))
     _cli.enable_compilation_cache()

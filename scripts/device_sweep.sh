@@ -112,13 +112,10 @@ EOF
       if ls "$run/checkpoints" 2>/dev/null | grep -qE '^[0-9]+$'; then
         what=(--checkpoint "$run")
       else
-        # A batched variant: `evaluate --study` over its members, one condition per trained alpha (every
+        # A batched variant: `evaluate --study` over its members, each condition they were trained at (every
         # seed on the same envs; table1_seeds.md gives the means and 95 % intervals).
-        conditions=$(for m in $(runs_of "$run"); do basename "$m"; done \
-          | sed -nE 's/^(baseline|weakness)_([0-9.]+)_seed[0-9]+$/alpha=\2/p; s/^exo_([0-9.]+)_seed[0-9]+$/alpha=\1+exo/p' \
-          | sort -u)
-        [ -n "$conditions" ] || continue
-        what=(--study "$run" --condition $conditions)
+        [ -n "$(runs_of "$run")" ] || continue
+        what=(--study "$run" --condition trained)
       fi
       ${PYTHON:-python3} -m mjx_gait.evaluate "${what[@]}" --n-envs "${N_ENVS:-32}" --seconds "$seconds" \
         --output-dir "$EVAL/$name" --overwrite > "$EVAL/$name.log" 2>&1 \

@@ -101,7 +101,8 @@ def test_evaluate_runs_issue_12s_evaluation_on_each_checkpointed_run_and_packs_i
     assert len(calls) == 3  # "fresh" has no checkpoint yet
     assert all("-m mjx_gait.evaluate" in c and "--n-envs 32 --seconds 7" in c for c in calls)
     study_call = [c for c in calls if "--study" in c]
-    assert study_call == [f"-m mjx_gait.evaluate --study {root}/study/ --condition alpha=0.50+exo alpha=0.75 "
+    # Its conditions are the ones its members were trained at (tests/test_study.py: `--condition trained`).
+    assert study_call == [f"-m mjx_gait.evaluate --study {root}/study/ --condition trained "
                           f"--n-envs 32 --seconds 7 --output-dir {tmp_path}/eval/study --overwrite"]
     assert _members(tmp_path / "out" / "eval_study.tgz") == ["study/table1.md"]
     assert _members(tmp_path / "out" / "eval_walks.tgz") == ["walks/table1.md"]

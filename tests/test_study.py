@@ -245,3 +245,34 @@ def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, mo
     assert merged[Condition(0.5, exo=True)] == [stages / "exo" / "exo_0.50_seed0"]
     monkeypatch.setenv(study.STUDY_VARIABLE, str(stages / "exo"))
     assert study.study_folders() == [stages / "exo"]
+
+
+def test_cli_study_condition_trained_takes_the_conditions_its_folders_hold(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.setattr(study.checkpoint, "latest_metadata", lambda run_dir: {"iteration": 1})
+    for name, alpha, exo in (("weakness_0.25_seed0", 0.25, False), ("exo_0.50_seed0", 0.5, True),
+                             ("weakness_0.75_seed0", 0.75, False), ("weakness_0.75_seed1", 0.75, False)):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        (tmp_path / "runs" / name / "run_config.json").write_text(json.dumps({"env": {"alpha": alpha,
+                                                                                     "exo": exo}}))
+    seen = {}
+
+    def fake_evaluate_study(runs, conditions, sweep, n_envs, seconds, **kw):
+        seen.update(conditions=conditions, seed_runs=kw["seed_runs"])
+        raise SystemExit(0)  # the evaluation itself is tests/test_evaluate.py's
+
+    monkeypatch.setattr(study, "evaluate_study", fake_evaluate_study)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--study", str(tmp_path / "runs"), "--condition", "trained", "--output-dir", str(out)])
+    assert exc.value.code == 0
+    assert seen["conditions"] == [Condition(0.75), Condition(0.5, exo=True), Condition(0.25)]
+    assert len(seen["seed_runs"][Condition(0.75)]) == 2
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--study", str(tmp_path / "empty"), "--condition", "trained", "--output-dir", str(out)])
+    assert f"--condition trained: no run with a checkpoint in --study {tmp_path / 'empty'}" in str(exc.value)
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--policy", "zero", "--condition", "trained", "--output-dir", str(out)])
+    assert exc.value.code == 2 and "--condition trained: only with --study" in capsys.readouterr().err
