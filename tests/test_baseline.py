@@ -278,17 +278,20 @@ STUDY_WEAKNESS = RESULTS / "study" / "weakness"
 def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     from mjx_gait import _cli, train, train_batched
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["weakness"]
+    variants = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())
     parser = _cli.train_parser()
-    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(STUDY_WEAKNESS), "--resume"])
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, args.alphas, [0, 1, 2])
-    dirs = [STUDY_WEAKNESS / train_batched.member_name(m) for m in members]
+    # `weakness` resumes all nine; `weakness25` (a copy of the 0.25 members alone) its three.
+    for variant, n_members in (("weakness25", 3), ("weakness", 9)):
+        args = parser.parse_args([*variants[variant], "--impl", "warp", "--output-dir", "unused", "--resume"])
+        run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
+                                     args.init_checkpoint)
+        members = train_batched.member_configs(run, args.alphas, [0, 1, 2])
+        dirs = [STUDY_WEAKNESS / train_batched.member_name(m) for m in members]
+        assert len(dirs) == n_members and all(d.is_dir() for d in dirs)
+        for d, member in zip(dirs, members, strict=True):
+            assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
+        assert train_batched._common_step(dirs) == 262
     assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
-    for d, member in zip(dirs, members, strict=True):
-        assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
-    assert train_batched._common_step(dirs) == 262
     walking = checkpoint.restore_networks(WALKING).params["human"]
     moved = {}
     for d, member in zip(dirs, members, strict=True):
