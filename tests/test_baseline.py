@@ -345,3 +345,44 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member():
     # The fresh exo actor: the walk preset's, about -4 N·m on average (tests/test_ppo.py derives it).
     net = members[0].ppo.network
     assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": -2.0}
+
+
+# Stage 3, study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth session).
+STUDY_EXO = RESULTS / "study" / "exo"
+
+
+@pytest.mark.skipif(not STUDY_EXO.is_dir(), reason="no committed stage-3 runs")
+def test_the_committed_stage_3_members_restore_and_study_json_resumes_them():
+    from mjx_gait import _cli, train, train_batched
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["exo"]
+    # The members are pinned to their source's latest step, so the source must exist here (on the GPU
+    # machine it is /tmp/init/weakness, a copy of results/study/weakness); a resume ignores the path.
+    argv[argv.index("--init-checkpoint") + 1] = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(STUDY_EXO), "--resume"])
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, 0.5, True,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, [0.5], [0, 1, 2])
+    dirs = [STUDY_EXO / train_batched.member_name(m) for m in members]
+    assert sorted(d.name for d in STUDY_EXO.iterdir()) == sorted(d.name for d in dirs)
+    for d, member in zip(dirs, members, strict=True):
+        assert train.check_run_dir(d, member, resume=True, overwrite=False)
+    step = train_batched._common_step(dirs)
+    assert step == 30
+    for seed, d in enumerate(dirs):
+        stored = checkpoint.restore_networks(d)
+        assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (step, step * 2048 * 16)
+        assert stored.run_config.env.exo and stored.run_config.env.alpha_value == 0.5
+        source_dir = STUDY_WEAKNESS / f"weakness_0.50_seed{seed}"
+        assert stored.run_config.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
+        source = checkpoint.restore_networks(source_dir)
+        # Trained jointly: the human actor moved off its stage-2 source, and an exo actor exists.
+        human, before = jax.tree.leaves(stored.params["human"])[0], jax.tree.leaves(source.params["human"])[0]
+        assert np.abs(np.asarray(human) - np.asarray(before)).max() > 1e-4
+        assert "exo" in stored.params and "exo" not in source.params
+        # The curriculum went on from 0.7 rad at stage 2's pace.
+        assert 0.6 < stored.metadata["schedule"]["max_joint_error"] < 0.7
+        # Still near zero torque after 30 iterations: the env's mean exo torque in the last rows (N·m).
+        torque = [r["env/exo_torque"] for r in checkpoint.read_progress(d)[-5:]]
+        assert all(-6.0 < t < -2.0 for t in torque)

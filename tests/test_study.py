@@ -276,3 +276,36 @@ def test_cli_study_condition_trained_takes_the_conditions_its_folders_hold(tmp_p
     with pytest.raises(SystemExit) as exc:
         ev.main(["--policy", "zero", "--condition", "trained", "--output-dir", str(out)])
     assert exc.value.code == 2 and "--condition trained: only with --study" in capsys.readouterr().err
+
+
+SWEEPS = {1.0: RESULTS / "baseline" / "alpha_sweep_cpu",
+          **{a: RESULTS / "study" / "alpha_sweep_cpu" / f"weakness_{a:.2f}_seed0" for a in (0.75, 0.5, 0.25)}}
+
+
+@pytest.mark.skipif(not all(p.is_dir() for p in SWEEPS.values()), reason="no committed alpha sweeps")
+def test_the_committed_alpha_sweeps_show_each_policy_fitted_to_its_own_strength():
+    """`evaluate --checkpoint RUN --sweep 1.0:0.15:-0.05 --n-envs 8 --seconds 10` of the baseline and of
+    seed 0 of each weakness level (results/NOTES.md): falls out of 8 per strength."""
+    import json
+
+    falls = {}
+    for trained, folder in SWEEPS.items():
+        rows = json.loads((folder / "results.json").read_text())["conditions"]
+        falls[trained] = {Condition.parse(r["condition"]).alpha: r["n_fallen"] for r in rows}
+        assert sorted(falls[trained]) == pytest.approx([0.2 + 0.05 * i for i in range(17)])
+        assert all(r["n_envs"] == 8 for r in rows)
+
+    def lowest_without_falls(trained):
+        """The lowest strength down to which no env falls at any step from the policy's own."""
+        steps = sorted((a for a in falls[trained] if a <= trained + 1e-9), reverse=True)
+        up = [a for i, a in enumerate(steps) if all(falls[trained][b] == 0 for b in steps[: i + 1])]
+        return min(up) if up else None
+
+    # Each of 1, 0.75 and 0.5 keeps every env up at its own strength, and the range it walks in moves
+    # down with the strength it was trained at (0.8, 0.7, 0.5); 0.25 loses some envs even at its own.
+    assert [lowest_without_falls(a) for a in (1.0, 0.75, 0.5)] == pytest.approx([0.8, 0.7, 0.5])
+    assert 0 < falls[0.25][0.25] < 8
+    # Fitted, not merely more robust: the policies trained at 0.5 and 0.25 fall at full strength.
+    assert falls[0.5][1.0] >= 4 and falls[0.25][1.0] == 8 and falls[1.0][1.0] == 0
+    # Every policy falls in all 8 envs at 0.2 but the one trained at 0.25.
+    assert [falls[a][0.2] for a in (1.0, 0.75, 0.5)] == [8, 8, 8] and falls[0.25][0.2] < 8
