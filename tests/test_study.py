@@ -175,26 +175,32 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
 
 
-STUDY_262 = RESULTS / "study" / "eval_262_cpu"  # stage 2 at iteration 262 and the baseline (32 x 20 s, CPU)
+# Stage 2 at iteration 262, stage 3 at 30 and the baseline as alpha 1 (32 envs x 20 s, CPU; results/NOTES.md).
+STUDY_EVAL = RESULTS / "study" / "eval_cpu"
 
 
-@pytest.mark.skipif(not STUDY_262.is_dir(), reason="no committed study evaluation")
+@pytest.mark.skipif(not STUDY_EVAL.is_dir(), reason="no committed study evaluation")
 def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold():
     """Issue 13's check on the committed results: the directions recomputed from results.json and
     seeds.json (the mean over seeds where there are several, as directions.md states them)."""
     import json
 
-    data = json.loads((STUDY_262 / "results.json").read_text())
+    data = json.loads((STUDY_EVAL / "results.json").read_text())
     pooled = {Condition.parse(c["condition"]): c for c in data["conditions"]}
-    seeds = json.loads((STUDY_262 / "seeds.json").read_text())
-    assert sorted(seeds) == ["alpha=0.25", "alpha=0.50", "alpha=0.75"]
+    seeds = json.loads((STUDY_EVAL / "seeds.json").read_text())
+    assert sorted(seeds) == ["alpha=0.25", "alpha=0.50", "alpha=0.50+exo", "alpha=0.75"]
     assert all(len(runs) == 3 for runs in seeds.values())
     assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
     assert pooled[Condition(1.0)]["source"] == "results/baseline"
-    # Every seed of 0.75 and 0.5 walks the 20 s; at 0.25 8, 4 and 15 of 32 envs fall: the issue's "every
-    # condition walks" does not hold yet at 0.25.
+    # Every seed of 0.75, 0.5 and 0.5 + exo walks the 20 s; at 0.25 8, 4 and 15 of 32 envs fall: the
+    # issue's "every condition walks" does not hold yet at 0.25.
     falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
-    assert falls == {"alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0], "alpha=0.25": [8, 4, 15]}
+    assert falls == {"alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0], "alpha=0.25": [8, 4, 15],
+                     "alpha=0.50+exo": [0, 0, 0]}
+    # After 30 iterations the exo actor still gives about -2 N·m over the gait cycle (of 100): the exo
+    # directions below compare 30 more iterations of training, hardly assistance.
+    torque = np.asarray(pooled[Condition(0.5, exo=True)]["exo_torque_mean"], float)
+    assert -3.5 < torque.min() and torque.max() < -1.0
     assert pooled[Condition(1.0)]["n_fallen"] == 0
     values = {Condition(1.0): results_lib.direction_values(results_lib.ConditionResult.from_dict(
         pooled[Condition(1.0)]))}
@@ -208,11 +214,11 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.71 m/s (seed means)
         # left share 0.55, 0.55, 0.51, 0.52
         "peak force shifts to the left leg with weakness (left share of L + R)": False,
-        "the exo at alpha 0.5 lowers |ankle ROM SI|": None,  # stage 3 has not run
-        "the exo at alpha 0.5 raises ankle r": None,
+        "the exo at alpha 0.5 lowers |ankle ROM SI|": False,  # 7.8 -> 9.8 % (seed means)
+        "the exo at alpha 0.5 raises ankle r": True,  # 0.984 -> 0.987
     }
     words = {True: "holds", False: "does not hold", None: "not measured"}
-    table = (STUDY_262 / "directions.md").read_text()
+    table = (STUDY_EVAL / "directions.md").read_text()
     for claim, holds in checked.items():
         row = next(line for line in table.splitlines() if f"| {claim} |" in line)
         ours = row.split(f"| {claim} |", 1)[1].split("|")[0].strip()  # the cell after the claim
