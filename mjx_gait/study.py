@@ -330,7 +330,7 @@ def study_note(
         lines += [f"  {c.label}: {runs[c]}" for c in sorted(runs)]
     missing = [c.label for c in conditions if c not in runs]
     if missing:
-        searched = ", ".join(str(p) for p in study_candidates()) if study_dir is None else str(study_dir)
+        searched = ", ".join(str(p) for p in study_folders()) if study_dir is None else str(study_dir)
         lines += [
             f"NOTE: no study checkpoint for {', '.join(missing)} (searched: {searched}).",
             "      The zero policy (every muscle at excitation 0.5, the exo at half torque) stands in",
