@@ -270,46 +270,91 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
     jax.tree.map(np.testing.assert_array_equal, normalizer.mean, stored.normalizer.mean)
 
 
-# Stage 2, study.json's `weakness` (results/NOTES.md, 2026-12-24).
+# Stage 2, study.json's `weakness` (results/NOTES.md, 2026-12-24): 262 iterations of all nine members, then
+# `weakness25` took the alpha-0.25 members on alone to 434 (eighth period).
 STUDY_WEAKNESS = RESULTS / "study" / "weakness"
+STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 434}
+
+
+def _study_members(variant: str, output_dir: Path, init: str | None = None):
+    """study.json's `variant` as a resume into `output_dir` would see it: (run dirs, member configs)."""
+    from mjx_gait import _cli, train, train_batched
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
+    if init is not None:  # on the GPU machine /tmp/init/...; a resume ignores the path
+        argv[argv.index("--init-checkpoint") + 1] = init
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(output_dir), "--resume"])
+    alpha, exo = train.STAGE_DEFAULTS[args.stage]
+    alphas = args.alphas or [alpha]
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, alphas[0], exo,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, alphas, list(range(args.seeds)))
+    return [output_dir / train_batched.member_name(m) for m in members], members
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
 def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
-    from mjx_gait import _cli, train, train_batched
+    from mjx_gait import train, train_batched
+    from mjx_gait.train import RunError
 
-    variants = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())
-    parser = _cli.train_parser()
-    # `weakness` resumes all nine; `weakness25` (a copy of the 0.25 members alone) its three.
-    for variant, n_members in (("weakness25", 3), ("weakness", 9)):
-        args = parser.parse_args([*variants[variant], "--impl", "warp", "--output-dir", "unused", "--resume"])
-        run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
-                                     args.init_checkpoint)
-        members = train_batched.member_configs(run, args.alphas, [0, 1, 2])
-        dirs = [STUDY_WEAKNESS / train_batched.member_name(m) for m in members]
-        assert len(dirs) == n_members and all(d.is_dir() for d in dirs)
-        for d, member in zip(dirs, members, strict=True):
-            assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
-        assert train_batched._common_step(dirs) == 262
+    dirs, members = _study_members("weakness25", STUDY_WEAKNESS)
+    assert [d.name for d in dirs] == [f"weakness_0.25_seed{s}" for s in range(3)]
+    for d, member in zip(dirs, members, strict=True):
+        assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
+    assert train_batched._common_step(dirs) == 434
+    # `weakness` (all nine) no longer resumes: its members share no step, and the error says which.
+    dirs, members = _study_members("weakness", STUDY_WEAKNESS)
+    with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 434"):
+        train_batched._common_step(dirs)
     assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
     walking = checkpoint.restore_networks(WALKING).params["human"]
     moved = {}
     for d, member in zip(dirs, members, strict=True):
         stored = checkpoint.restore_networks(d)  # verifies the stored checksums
-        assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (262, 262 * 2048 * 16)
+        step = STAGE_2_STEPS[member.env.alpha_value]
+        assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (step, step * 2048 * 16)
         assert stored.run_config.env.alpha_value == member.env.alpha_value
         assert stored.run_config.init_checkpoint.endswith("/baseline/checkpoints/1000")
         rows = checkpoint.read_progress(d)
-        assert [r["iteration"] for r in rows] == list(range(1, 263))
+        assert [r["iteration"] for r in rows] == list(range(1, step + 1))
         # Fine-tuned: every member moved off the baseline's networks, and no two seeds are the same.
         moved[d.name] = jax.tree.leaves(stored.params["human"])[0]
         assert np.abs(moved[d.name] - jax.tree.leaves(walking)[0]).max() > 1e-3
     assert len({float(np.asarray(v).sum()) for v in moved.values()}) == len(moved)
-    # The curriculum reached its 0.6 rad floor at alpha 0.75 only; at 0.25 episodes stayed under its
-    # 150-step threshold, so the tolerance never left 1.2 rad.
+    # The curriculum reached its 0.6 rad floor at alpha 0.75; at 0.25 the episodes passed its 150-step
+    # threshold only after iteration 300, so the tolerance has come down from 1.2 rad to 0.91-0.97.
     tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
     assert all(tolerance[f"weakness_0.75_seed{s}"] == pytest.approx(0.6) for s in range(3))
-    assert all(tolerance[f"weakness_0.25_seed{s}"] == pytest.approx(1.2) for s in range(3))
+    assert all(0.9 < tolerance[f"weakness_0.25_seed{s}"] < 1.0 for s in range(3))
+    rows = checkpoint.read_progress(STUDY_WEAKNESS / "weakness_0.25_seed0")
+    assert rows[299]["schedule/max_joint_error"] == pytest.approx(1.2)
+
+
+# The alpha-1 control, study.json's `control`: stage 2's protocol at full strength, three seeds from the
+# baseline (eighth period, 172 iterations on an H200).
+STUDY_CONTROL = RESULTS / "study" / "control"
+
+
+@pytest.mark.skipif(not STUDY_CONTROL.is_dir(), reason="no committed control runs")
+def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
+    from mjx_gait import train, train_batched
+
+    dirs, members = _study_members("control", STUDY_CONTROL)
+    assert sorted(d.name for d in STUDY_CONTROL.iterdir()) == [f"weakness_1.00_seed{s}" for s in range(3)]
+    for d, member in zip(dirs, members, strict=True):
+        assert train.check_run_dir(d, member, resume=True, overwrite=False)
+    assert train_batched._common_step(dirs) == 172
+    walking = checkpoint.restore_networks(WALKING)
+    for d in dirs:
+        stored = checkpoint.restore_networks(d)
+        assert stored.run_config.env.alpha_value == 1.0 and not stored.run_config.env.exo
+        assert stored.run_config.init_checkpoint.endswith("/baseline/checkpoints/1000")
+        before, after = (jax.tree.leaves(n.params["human"])[0] for n in (walking, stored))
+        assert np.abs(np.asarray(after) - np.asarray(before)).max() > 1e-3
+        # The restarted curriculum at stage 2's pace, (0.6 - 1.2) / 8M per env step, after 172 x 32768.
+        assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(1.2 - 0.6 * 172 * 32768 / 8e6,
+                                                                                abs=0.02)
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
@@ -353,23 +398,15 @@ STUDY_EXO = RESULTS / "study" / "exo"
 
 @pytest.mark.skipif(not STUDY_EXO.is_dir(), reason="no committed stage-3 runs")
 def test_the_committed_stage_3_members_restore_and_study_json_resumes_them():
-    from mjx_gait import _cli, train, train_batched
+    from mjx_gait import train, train_batched
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["exo"]
-    # The members are pinned to their source's latest step, so the source must exist here (on the GPU
-    # machine it is /tmp/init/weakness, a copy of results/study/weakness); a resume ignores the path.
-    argv[argv.index("--init-checkpoint") + 1] = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
-    parser = _cli.train_parser()
-    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(STUDY_EXO), "--resume"])
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, 0.5, True,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, [0.5], [0, 1, 2])
-    dirs = [STUDY_EXO / train_batched.member_name(m) for m in members]
+    # The members are pinned to their source's latest step, so the source must exist here.
+    dirs, members = _study_members("exo", STUDY_EXO, init=str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}"))
     assert sorted(d.name for d in STUDY_EXO.iterdir()) == sorted(d.name for d in dirs)
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)
     step = train_batched._common_step(dirs)
-    assert step == 30
+    assert step == 198
     for seed, d in enumerate(dirs):
         stored = checkpoint.restore_networks(d)
         assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (step, step * 2048 * 16)
@@ -381,8 +418,11 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them():
         human, before = jax.tree.leaves(stored.params["human"])[0], jax.tree.leaves(source.params["human"])[0]
         assert np.abs(np.asarray(human) - np.asarray(before)).max() > 1e-4
         assert "exo" in stored.params and "exo" not in source.params
-        # The curriculum went on from 0.7 rad at stage 2's pace.
-        assert 0.6 < stored.metadata["schedule"]["max_joint_error"] < 0.7
-        # Still near zero torque after 30 iterations: the env's mean exo torque in the last rows (N·m).
-        torque = [r["env/exo_torque"] for r in checkpoint.read_progress(d)[-5:]]
-        assert all(-6.0 < t < -2.0 for t in torque)
+        # The curriculum went on from 0.7 rad at stage 2's pace to its 0.6 floor.
+        assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)
+        # Still little torque after 198 iterations: the env's mean exo torque (N·m, of 100) in the last
+        # rows, against -4.1 for the fresh actor; it has drifted up since about iteration 100.
+        rows = checkpoint.read_progress(d)
+        torque = [r["env/exo_torque"] for r in rows[-5:]]
+        assert all(-7.0 < t < -3.5 for t in torque)
+        assert np.mean(torque) < np.mean([r["env/exo_torque"] for r in rows[95:105]])
