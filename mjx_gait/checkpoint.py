@@ -141,7 +141,7 @@ class Checkpointer:
                 "iteration": step,
                 "saved_at": _now(),
                 "env_state": env_state,
-                "learning_rate": float(state.learning_rate),
+                "learning_rate": np.asarray(state.learning_rate).tolist(),  # a float, or one per group
                 "checksums": {name: checksum(tree) for name, tree in trees.items()},
             }
         )
@@ -173,6 +173,8 @@ class Checkpointer:
         learning_rate = metadata.get("learning_rate")
         if learning_rate is None:  # saved before the KL-adapted rate was: the run's configured rate
             learning_rate = read_json_item(self.directory, step, "config").get("ppo", {}).get("learning_rate")
+            if learning_rate is not None:
+                learning_rate = np.full(jnp.shape(template.learning_rate), learning_rate).tolist()
         if learning_rate is None:
             raise CheckpointError(f"{where}: no learning rate in its metadata or its config's ppo section")
         return ppo.TrainState(
@@ -183,7 +185,7 @@ class Checkpointer:
             rng=loop["rng"],
             iteration=loop["iteration"],
             env_steps=loop["env_steps"],
-            learning_rate=jnp.asarray(learning_rate, jnp.float32),
+            learning_rate=_rate_like(learning_rate, template.learning_rate, where),
         )
 
     def read_json(self, item: str, step: int | None = None) -> dict:
@@ -231,6 +233,18 @@ def _path_name(path) -> str:
         else:
             parts.append(str(key))
     return "/".join(parts)
+
+
+def _rate_like(stored, template, where: str) -> jax.Array:
+    """The stored learning rate(s) in the template's shape: one shared rate, or one per parameter group
+    (`PPOConfig.kl_per_agent`)."""
+    rate = jnp.asarray(stored, jnp.float32)
+    if rate.shape != jnp.shape(template):
+        raise CheckpointError(
+            f"{where}: its learning rate {stored!r} has shape {rate.shape}, this run's "
+            f"{jnp.shape(template)}: it was saved with another ppo.kl_per_agent or another set of actors"
+        )
+    return rate
 
 
 def _unreadable(where: str, exc: Exception, metadata: Mapping, what: str = "") -> CheckpointError:

@@ -75,6 +75,11 @@ class PPOConfig:
     """Adapt the learning rate after every minibatch to hold the approx-KL of the agent that moved most
     near this (RSL-RL's rule: /1.5 above 2x, x1.5 below 0.5x); it carries across iterations and
     checkpoints. None: `learning_rate` fixed (or annealed)."""
+    kl_per_agent: bool = False
+    """With `desired_kl`: one adapted learning rate per actor, each held to its own approx-KL, and the
+    critic's set by the largest KL as with one rate. With one shared rate a small actor moves only as
+    fast as the largest actor's KL allows: in stage 3 the 26-D human held the rate at its 0.01 while the
+    1-D exo's KL stayed near 0.0002 (results/NOTES.md, 2026-12-24)."""
     min_learning_rate: float = 1e-5
     """Lower bound of the KL-adapted learning rate (RSL-RL: 1e-5)."""
     max_learning_rate: float = 1e-2
@@ -148,6 +153,12 @@ class PPOConfig:
                 not self.anneal_learning_rate,
                 "anneal_learning_rate=True and desired_kl set: choose one learning-rate rule",
             )
+        _require(isinstance(self.kl_per_agent, bool),
+                 f"kl_per_agent={self.kl_per_agent!r}; must be true or false")
+        _require(
+            not self.kl_per_agent or self.desired_kl is not None,
+            "kl_per_agent=True needs desired_kl: it adapts each actor's rate to that KL",
+        )
         _require(
             self.batch_size % self.minibatch_size == 0,
             f"minibatch_size={self.minibatch_size} must divide num_envs * unroll_length = "
@@ -278,7 +289,8 @@ class TrainState:
     rng: jax.Array
     iteration: jax.Array  # int32, completed update_fn calls
     env_steps: UInt64  # env steps taken so far (all devices)
-    learning_rate: jax.Array  # float32, the step size the next iteration starts from
+    learning_rate: jax.Array  # float32, the step size the next iteration starts from; with kl_per_agent
+    # one per parameter group, in `rate_groups` order (the actors, then the critic)
 
 
 def agent_layout(env: Env) -> dict[str, np.ndarray]:
@@ -663,6 +675,7 @@ def make_ppo(
     layout = agent_layout(env)
     action_size = int(env.action_size)
     ppo_networks = make_networks(env, config)
+    groups = rate_groups(ppo_networks)
     obs_sizes = _observation_sizes(env, config)
     train_env = wrap_for_training(env, episode_length, config.action_repeat, randomization_fn)
     optimizer = make_optimizer(config)
@@ -712,7 +725,9 @@ def make_ppo(
             rng=key_state,
             iteration=jnp.zeros((), jnp.int32),
             env_steps=UInt64(hi=0, lo=0),
-            learning_rate=jnp.asarray(config.learning_rate, jnp.float32),
+            learning_rate=jnp.full(
+                (len(groups),) if config.kl_per_agent else (), config.learning_rate, jnp.float32
+            ),
         )
 
     def rollout(params, normalizer, env_state: State, rng: jax.Array, env_ids: jax.Array):
@@ -774,15 +789,19 @@ def make_ppo(
             if config.desired_kl is not None:
                 # The KL of this minibatch under the params before the step, as RSL-RL's PPO measures it;
                 # pmean'd above, so every device takes the same rate.
+                kls = jnp.stack([metrics[f"approx_kl/{name}"] for name in ppo_networks.actors])
                 learning_rate = adapt_learning_rate(
                     learning_rate,
-                    jnp.max(jnp.stack([metrics[f"approx_kl/{name}"] for name in ppo_networks.actors])),
+                    jnp.append(kls, kls.max()) if config.kl_per_agent else kls.max(),
                     config.desired_kl,
                     config.min_learning_rate,
                     config.max_learning_rate,
                 )
             updates, opt_state = optimizer.update(grads, opt_state, params)
-            params = optax.apply_updates(params, jax.tree.map(lambda u: -learning_rate * u, updates))
+            rates = group_rates(learning_rate, groups)
+            updates = {name: jax.tree.map(lambda u, r=rates[name]: -r * u, tree)
+                       for name, tree in updates.items()}
+            params = optax.apply_updates(params, updates)
             return (params, opt_state, learning_rate), metrics
 
         def epoch(carry, key):
@@ -859,10 +878,25 @@ def make_ppo(
             learning_rate=jnp.asarray(learning_rate, jnp.float32),
         )
         metrics = {**_rollout_metrics(data, value_targets, axis_name), **sgd_metrics, **schedule_metrics}
-        metrics["learning_rate"] = learning_rate
+        rates = group_rates(learning_rate, groups)
+        metrics["learning_rate"] = rates[networks.CRITIC]
+        if config.kl_per_agent:
+            metrics.update({f"learning_rate/{name}": rates[name] for name in ppo_networks.actors})
         return new_state, metrics
 
     return jax.jit(init_fn), jax.jit(update_fn, static_argnames=("axis_name",))
+
+
+def rate_groups(ppo_networks) -> tuple[str, ...]:
+    """The parameter groups that `kl_per_agent` gives a rate each: the actors, then the critic."""
+    return (*ppo_networks.actors, networks.CRITIC)
+
+
+def group_rates(learning_rate: jax.Array, groups: tuple[str, ...]) -> dict[str, jax.Array]:
+    """{parameter group: its step size}: the one shared rate, or one per group (`kl_per_agent`)."""
+    if learning_rate.ndim == 0:
+        return dict.fromkeys(groups, learning_rate)
+    return {name: learning_rate[i] for i, name in enumerate(groups)}
 
 
 def adapt_learning_rate(learning_rate, kl, desired_kl: float, lower: float, upper: float) -> jax.Array:

@@ -358,14 +358,16 @@ def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member():
+@pytest.mark.parametrize("variant", ["exo", "exo_kl"])
+def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(variant):
     """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
     (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
-    near zero torque, the curriculum from 0.7 rad at stage 2's pace."""
+    near zero torque, the curriculum from 0.7 rad at stage 2's pace. `exo_kl` is the same with one
+    KL-adapted learning rate per actor (ppo.kl_per_agent)."""
     from mjx_gait import _cli, train, train_batched
     from mjx_gait.env import GaitEnv
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())["exo"]
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
     argv[argv.index("--init-checkpoint") + 1] = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
     parser = _cli.train_parser()
     args = parser.parse_args([*argv, "--impl", "jax", "--output-dir", "unused"])
@@ -377,6 +379,7 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member():
     weakness = json.loads((STUDY_WEAKNESS / "weakness_0.50_seed0" / "run_config.json").read_text())["env"]
     for seed, member in enumerate(members):
         assert member.env.exo and member.env.alpha_value == 0.5 and member.stage == "exo"
+        assert member.ppo.kl_per_agent == (variant == "exo_kl") and member.ppo.desired_kl == 0.01
         assert member.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
         # Stage 2's pace, (0.6 - 1.2) / 8M per env step, over the shorter span 0.7 -> 0.6.
         pace = (member.env.max_joint_error - member.env.max_joint_error_start) / member.env.curriculum_steps

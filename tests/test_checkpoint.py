@@ -348,6 +348,21 @@ def test_the_kl_adapted_learning_rate_survives_a_checkpoint_and_older_ones_get_t
     assert restored.learning_rate == np.float32(TOY_PPO.learning_rate)
 
 
+def test_one_rate_per_parameter_group_survives_a_checkpoint_and_another_shape_is_refused(tmp_path):
+    # ppo.kl_per_agent: a rate for each actor and the critic (ppo.rate_groups).
+    init_fn, state = _one_update_state()
+    rates = jnp.asarray([1e-4, 2.5e-3, 3e-5], jnp.float32)
+    saver = checkpoint.Checkpointer(tmp_path)
+    saver.save(state.replace(learning_rate=rates), config_lib.to_dict(COMPACT_RUN), {}, env_state=False)
+    template = jax.eval_shape(init_fn, jax.random.PRNGKey(1))
+    per_group = template.replace(learning_rate=jax.ShapeDtypeStruct((3,), jnp.float32))
+    np.testing.assert_array_equal(saver.restore(per_group).learning_rate, rates)
+    with pytest.raises(checkpoint.CheckpointError,
+                       match=r"its learning rate .* has shape \(3,\), this run's \(\)"):
+        saver.restore(template)
+    saver.close()
+
+
 def test_resume_from_compact_checkpoint_continues_counters_and_curve(tmp_path):
     quiet = dict(progress=False, log=lambda _: None)
     straight = train.train_stage(COMPACT_RUN, tmp_path / "straight", env=ToyReachEnv(exo=False), **quiet)

@@ -217,6 +217,8 @@ def test_actors_get_gradients_only_from_their_own_ratio_with_shared_advantages()
             {"desired_kl": 0.01, "anneal_learning_rate": True},
             r"anneal_learning_rate=True and desired_kl set: choose one learning-rate rule",
         ),
+        ({"kl_per_agent": True}, r"kl_per_agent=True needs desired_kl"),
+        ({"kl_per_agent": 1, "desired_kl": 0.01}, r"kl_per_agent=1; must be true or false"),
     ],
 )
 def test_config_validation_names_the_bad_value(overrides, fragment):
@@ -366,6 +368,39 @@ def test_kl_adapted_learning_rate_carries_across_iterations(desired_kl, expected
         state, metrics = update_fn(state)
         np.testing.assert_allclose(float(state.learning_rate), want, rtol=1e-5)
         assert float(metrics["learning_rate"]) == float(state.learning_rate)
+
+
+def test_kl_per_agent_holds_each_actor_to_its_own_kl():
+    config = dataclasses.replace(TINY, desired_kl=0.01, max_learning_rate=1.0, kl_per_agent=True)
+    init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=True), config, episode_length=TOY_EPISODE)
+    state = init_fn(jax.random.PRNGKey(0))
+    groups = ppo.rate_groups(ppo.make_networks(ToyReachEnv(exo=True), config))
+    assert groups == ("human", "exo", "critic")
+    np.testing.assert_array_equal(state.learning_rate, np.full(3, 3e-3, np.float32))
+    for _ in range(3):
+        state, metrics = update_fn(state)
+        rates = dict(zip(groups, np.asarray(state.learning_rate), strict=True))
+        assert float(metrics["learning_rate"]) == rates["critic"]
+        assert {a: float(metrics[f"learning_rate/{a}"]) for a in ("human", "exo")} == {
+            a: float(rates[a]) for a in ("human", "exo")}
+        # The critic takes the rule on the largest KL: by induction never above either actor's rate.
+        assert rates["critic"] <= min(rates["human"], rates["exo"])
+    # The toy's 1-D exo moves less per step than the 3-D human, so its own rate rose past the human's.
+    assert rates["exo"] > 2 * rates["human"]
+
+
+def test_kl_per_agent_with_one_actor_is_the_shared_rate():
+    def run(per_agent):
+        config = dataclasses.replace(TINY, desired_kl=0.01, max_learning_rate=1.0, kl_per_agent=per_agent)
+        init_fn, update_fn = ppo.make_ppo(ToyReachEnv(exo=False), config, episode_length=TOY_EPISODE)
+        state = init_fn(jax.random.PRNGKey(0))
+        for _ in range(2):
+            state, _ = update_fn(state)
+        return state
+
+    shared, per_agent = run(False), run(True)
+    np.testing.assert_array_equal(per_agent.learning_rate, np.full(2, shared.learning_rate))
+    jax.tree.map(np.testing.assert_array_equal, per_agent.params, shared.params)
 
 
 def test_fixed_learning_rate_is_left_alone():
