@@ -5,17 +5,8 @@ Also the order in which `pytest -n auto --dist loadfile` hands the test files to
 
 import os
 
-# The suite's time is mostly XLA:CPU compiling MJX programs (one to four minutes each on 2 cores), little
-# of it running them: LLVM at -O0 halves the compile of a wrapped env step and runs it about 5x slower,
-# which made tests/test_env.py 2.0x and tests/test_termination.py 1.3x faster (2026-12-24, one core). It
-# rounds differently (no FMA contraction): 20 control steps of 8 envs end 1.6e-3 rad apart in qpos, within
-# every tolerance the tests allow against native MuJoCo and committed results. Users' runs keep XLA's
-# default. Set XLA_FLAGS with its own level to override.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
-
-import jax  # noqa: E402  (after XLA_FLAGS: the CPU client reads them once)
-import pytest  # noqa: E402
+import jax
+import pytest
 
 import mjx_gait  # noqa: F401  (before any computation: sizes XLA:CPU's thread pool, see its __init__)
 
