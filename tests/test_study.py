@@ -175,48 +175,48 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
 
 
-# Stage 2 at iteration 262, stage 3 at 30 and the baseline as alpha 1 (32 envs x 20 s, CPU; results/NOTES.md).
+# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 434, 0.5 + exo at 198
+# (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-24, twenty-ninth session).
 STUDY_EVAL = RESULTS / "study" / "eval_cpu"
 
 
 @pytest.mark.skipif(not STUDY_EVAL.is_dir(), reason="no committed study evaluation")
 def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold():
     """Issue 13's check on the committed results: the directions recomputed from results.json and
-    seeds.json (the mean over seeds where there are several, as directions.md states them)."""
+    seeds.json (the mean over seeds, as directions.md states them)."""
     import json
 
     data = json.loads((STUDY_EVAL / "results.json").read_text())
     pooled = {Condition.parse(c["condition"]): c for c in data["conditions"]}
     seeds = json.loads((STUDY_EVAL / "seeds.json").read_text())
-    assert sorted(seeds) == ["alpha=0.25", "alpha=0.50", "alpha=0.50+exo", "alpha=0.75"]
+    assert sorted(seeds) == ["alpha=0.25", "alpha=0.50", "alpha=0.50+exo", "alpha=0.75", "alpha=1.00"]
     assert all(len(runs) == 3 for runs in seeds.values())
     assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
-    assert pooled[Condition(1.0)]["source"] == "results/baseline"
-    # Every seed of 0.75, 0.5 and 0.5 + exo walks the 20 s; at 0.25 8, 4 and 15 of 32 envs fall: the
-    # issue's "every condition walks" does not hold yet at 0.25.
+    assert pooled[Condition(1.0)]["source"] == "results/study/control/weakness_1.00_seed0"
+    # Every seed of every condition but 0.25 walks the 20 s; at 0.25 3 of 32 envs fall in each seed
+    # (9 %): the issue's "every condition walks" (<= 5 %) does not hold yet at 0.25.
     falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
-    assert falls == {"alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0], "alpha=0.25": [8, 4, 15],
-                     "alpha=0.50+exo": [0, 0, 0]}
-    # After 30 iterations the exo actor still gives about -2 N·m over the gait cycle (of 100): the exo
-    # directions below compare 30 more iterations of training, hardly assistance.
-    torque = np.asarray(pooled[Condition(0.5, exo=True)]["exo_torque_mean"], float)
-    assert -3.5 < torque.min() and torque.max() < -1.0
-    assert pooled[Condition(1.0)]["n_fallen"] == 0
-    values = {Condition(1.0): results_lib.direction_values(results_lib.ConditionResult.from_dict(
-        pooled[Condition(1.0)]))}
+    assert falls == {"alpha=1.00": [0, 0, 0], "alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0],
+                     "alpha=0.25": [3, 3, 3], "alpha=0.50+exo": [0, 0, 0]}
+    # After 198 iterations the deterministic exo actor gives -2.8 to -4.9 N·m over the gait cycle on
+    # average (of 100), at most -15 N·m: the exo directions below compare mostly more training.
+    torque = [np.asarray(s["exo_torque_mean"], float) for s in seeds["alpha=0.50+exo"]]
+    assert all(-5.5 < x.mean() < -2.5 and -16.0 < x.min() < -8.0 for x in torque)
+    values = {}
     for label, runs in seeds.items():
         each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
         values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
     assert checked == {
-        "|ankle ROM SI| grows with weakness": True,  # 0.02, 3.3, 7.8, 10.3 %
-        "ankle r falls with weakness": True,  # 0.992, 0.990, 0.984, 0.984: by less than 0.01
-        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.71 m/s (seed means)
-        # left share 0.55, 0.55, 0.51, 0.52
+        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 8.5 %
+        "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.988
+        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.78 m/s
+        # left share 0.59, 0.55, 0.51, 0.55
         "peak force shifts to the left leg with weakness (left share of L + R)": False,
-        "the exo at alpha 0.5 lowers |ankle ROM SI|": False,  # 7.8 -> 9.8 % (seed means)
-        "the exo at alpha 0.5 raises ankle r": True,  # 0.984 -> 0.987
+        "the exo at alpha 0.5 lowers |ankle ROM SI|": True,  # 7.8 -> 4.5 %
+        "the exo at alpha 0.5 raises ankle r": True,  # 0.984 -> 0.984, by less than 0.001
     }
+    assert values[Condition(0.5, exo=True)]["ankle_r"] - values[Condition(0.5)]["ankle_r"] < 1e-3
     words = {True: "holds", False: "does not hold", None: "not measured"}
     table = (STUDY_EVAL / "directions.md").read_text()
     for claim, holds in checked.items():
