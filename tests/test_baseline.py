@@ -237,6 +237,26 @@ def _normalized(normalizer, critic_obs, clip):
     return running_statistics.normalize(critic_obs, one, max_abs_value=clip)
 
 
+def _study_members(variant: str, output_dir: Path | str, init: str | None = None, *, impl: str = "warp",
+                   resume: bool = True):
+    """study.json's `variant` as `train` would build it into `output_dir`: (run dirs, member configs)."""
+    from mjx_gait import _cli, train, train_batched
+
+    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
+    if init is not None:  # on the GPU machine /tmp/init/...; a resume ignores the path
+        argv[argv.index("--init-checkpoint") + 1] = init
+    parser = _cli.train_parser()
+    args = parser.parse_args([*argv, "--impl", impl, "--output-dir", str(output_dir),
+                              *(["--resume"] if resume else [])])
+    _cli.check_train_args(parser, args)
+    alpha, exo = train.STAGE_DEFAULTS[args.stage]
+    alphas = args.alphas or [alpha]
+    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, alphas[0], exo,
+                                 args.init_checkpoint)
+    members = train_batched.member_configs(run, alphas, list(range(args.seed, args.seed + (args.seeds or 1))))
+    return [Path(output_dir) / train_batched.member_name(m) for m in members], members
+
+
 @pytest.mark.skipif(not WALKING.is_dir(), reason="no committed walking baseline")
 @pytest.mark.parametrize("variant,n_seeds,num_envs,alphas", [
     ("weakness", 3, 2048, (0.75, 0.5, 0.25)), ("weakness1", 1, 4096, (0.75, 0.5, 0.25)),
@@ -246,17 +266,10 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
     """benchmarks/sweeps/study.json: one program for alpha 0.75, 0.5 and 0.25 (x seeds), every member from
     results/baseline's networks, under the per-joint curriculum restarted at 1.2 rad; `control`, the same
     protocol at alpha 1 (alpha 1's seeds, with the weak conditions' extra training)."""
-    from mjx_gait import _cli, train, train_batched
+    from mjx_gait import train, train_batched
     from mjx_gait.env import GaitEnv
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
-    argv[argv.index("--init-checkpoint") + 1] = str(WALKING)
-    parser = _cli.train_parser()
-    args = parser.parse_args([*argv, "--impl", "jax", "--output-dir", "unused"])
-    _cli.check_train_args(parser, args)
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, args.alphas[0], False,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, args.alphas, list(range(args.seed, args.seed + n_seeds)))
+    _, members = _study_members(variant, "unused", str(WALKING), impl="jax", resume=False)
     assert [(m.env.alpha_value, m.seed) for m in members] == [(a, s) for a in alphas for s in range(n_seeds)]
     assert [train_batched.member_name(m) for m in members][:1] == [f"weakness_{alphas[0]:.2f}_seed0"]
     first = members[0]
@@ -276,35 +289,18 @@ STUDY_WEAKNESS = RESULTS / "study" / "weakness"
 STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 434}
 
 
-def _study_members(variant: str, output_dir: Path, init: str | None = None):
-    """study.json's `variant` as a resume into `output_dir` would see it: (run dirs, member configs)."""
-    from mjx_gait import _cli, train, train_batched
-
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
-    if init is not None:  # on the GPU machine /tmp/init/...; a resume ignores the path
-        argv[argv.index("--init-checkpoint") + 1] = init
-    parser = _cli.train_parser()
-    args = parser.parse_args([*argv, "--impl", "warp", "--output-dir", str(output_dir), "--resume"])
-    alpha, exo = train.STAGE_DEFAULTS[args.stage]
-    alphas = args.alphas or [alpha]
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, alphas[0], exo,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, alphas, list(range(args.seeds)))
-    return [output_dir / train_batched.member_name(m) for m in members], members
-
-
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
 def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     from mjx_gait import train, train_batched
     from mjx_gait.train import RunError
 
-    dirs, members = _study_members("weakness25", STUDY_WEAKNESS)
+    dirs, members = _study_members("weakness25", STUDY_WEAKNESS, str(WALKING))
     assert [d.name for d in dirs] == [f"weakness_0.25_seed{s}" for s in range(3)]
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
     assert train_batched._common_step(dirs) == 434
     # `weakness` (all nine) no longer resumes: its members share no step, and the error says which.
-    dirs, members = _study_members("weakness", STUDY_WEAKNESS)
+    dirs, members = _study_members("weakness", STUDY_WEAKNESS, str(WALKING))
     with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 434"):
         train_batched._common_step(dirs)
     assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
@@ -340,7 +336,7 @@ STUDY_CONTROL = RESULTS / "study" / "control"
 def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
     from mjx_gait import train, train_batched
 
-    dirs, members = _study_members("control", STUDY_CONTROL)
+    dirs, members = _study_members("control", STUDY_CONTROL, str(WALKING))
     assert sorted(d.name for d in STUDY_CONTROL.iterdir()) == [f"weakness_1.00_seed{s}" for s in range(3)]
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)
@@ -364,17 +360,11 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
     (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
     near zero torque, the curriculum from 0.7 rad at stage 2's pace. `exo_kl` is the same with one
     KL-adapted learning rate per actor (ppo.kl_per_agent)."""
-    from mjx_gait import _cli, train, train_batched
+    from mjx_gait import train, train_batched
     from mjx_gait.env import GaitEnv
 
-    argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
-    argv[argv.index("--init-checkpoint") + 1] = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
-    parser = _cli.train_parser()
-    args = parser.parse_args([*argv, "--impl", "jax", "--output-dir", "unused"])
-    _cli.check_train_args(parser, args)
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, 0.5, True,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, [0.5], [0, 1, 2])
+    _, members = _study_members(variant, "unused", str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}"),
+                                impl="jax", resume=False)
     assert [train_batched.member_name(m) for m in members] == [f"exo_0.50_seed{s}" for s in range(3)]
     weakness = json.loads((STUDY_WEAKNESS / "weakness_0.50_seed0" / "run_config.json").read_text())["env"]
     for seed, member in enumerate(members):
