@@ -104,12 +104,9 @@ POLICIES: dict[str, Callable[[GaitEnv], Policy]] = {"zero": zero_policy, "passiv
 
 
 # PPOConfig fields that only steer training: checkpoints differing in them share one compiled rollout.
-_TRAINING_ONLY = (
-    "num_timesteps", "num_envs", "unroll_length", "minibatch_size", "num_epochs", "action_repeat",
-    "gamma", "gae_lambda", "learning_rate", "anneal_learning_rate", "adam_eps",
-    "max_grad_norm", "clip_epsilon", "value_clip_epsilon", "entropy_coef", "value_coef",
-    "normalize_advantages", "reward_scaling",
-)  # fmt: skip
+# The PPO settings a deterministic policy is built from (`ppo.make_policy`: networks, normalizer, observation
+# keys); every other one only shapes training, so checkpoints that differ there share a compiled rollout.
+_POLICY_SHAPING = ("network", "normalize_observations", "obs_clip", "policy_obs_key", "value_obs_key")
 
 
 def _constant_apply(action, obs) -> jax.Array:
@@ -135,8 +132,7 @@ class _NetworkApply:
 
     @classmethod
     def of(cls, ppo_config: ppo.PPOConfig) -> _NetworkApply:
-        defaults = ppo.PPOConfig()
-        shaping = dataclasses.replace(ppo_config, **{k: getattr(defaults, k) for k in _TRAINING_ONLY})
+        shaping = dataclasses.replace(ppo.PPOConfig(), **{k: getattr(ppo_config, k) for k in _POLICY_SHAPING})
         return cls(json.dumps(config_lib.to_dict(shaping), sort_keys=True))
 
     def bind(self, env: GaitEnv) -> Callable:

@@ -451,7 +451,9 @@ def test_checkpoints_of_one_layout_share_one_compiled_rollout():
     run = checkpoint.restore_networks(RESULTS / "baseline").run_config
     env = GaitEnv(dataclasses.replace(run.env, alpha=1.0, impl="jax"))
     first = _network_policy(env, 0, run.ppo)
-    second = _network_policy(env, 1, dataclasses.replace(run.ppo.with_num_envs(8), learning_rate=1e-3))
+    trained_otherwise = dict(learning_rate=1e-3, desired_kl=0.02, kl_per_agent=True, min_learning_rate=1e-6,
+                             max_learning_rate=1e-3, mirror_coef=0.1)  # fmt: skip
+    second = _network_policy(env, 1, dataclasses.replace(run.ppo.with_num_envs(8), **trained_otherwise))
     kw = dict(alphas=ALPHAS, metrics_config=FAST_METRICS, record_frames=True)
     a = ev.evaluate(first, env, N_ENVS, SECONDS, **kw)
     b = ev.evaluate(second, env, N_ENVS, SECONDS, **kw)
@@ -461,6 +463,16 @@ def test_checkpoints_of_one_layout_share_one_compiled_rollout():
     # Same weights again: the same program gives the same motion.
     again = ev.evaluate(first, env, N_ENVS, SECONDS, **kw)
     np.testing.assert_array_equal(again.conditions[0].qpos, a.conditions[0].qpos)
+
+
+def test_a_rollouts_key_is_what_shapes_the_policy():
+    base = ppo.PPOConfig()
+    key = ev._NetworkApply.of
+    assert key(dataclasses.replace(base, desired_kl=0.01, kl_per_agent=True, mirror_coef=0.5)) == key(base)
+    wider = dataclasses.replace(base.network, critic_hidden_sizes=(128, 128))
+    assert key(dataclasses.replace(base, network=wider)) != key(base)
+    assert key(dataclasses.replace(base, obs_clip=5.0)) != key(base)
+    assert key(dataclasses.replace(base, normalize_observations=False)) != key(base)
 
 
 def test_evaluate_study_from_the_baseline(evaluation, tmp_path):
