@@ -284,9 +284,9 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
 
 
 # Stage 2, study.json's `weakness` (results/NOTES.md, 2026-12-24): 262 iterations of all nine members, then
-# `weakness25` took the alpha-0.25 members on alone to 434 (eighth period).
+# `weakness25` took the alpha-0.25 members on alone to 434 (eighth period) and 688 (ninth, on an H100).
 STUDY_WEAKNESS = RESULTS / "study" / "weakness"
-STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 434}
+STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 688}
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
@@ -298,10 +298,10 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     assert [d.name for d in dirs] == [f"weakness_0.25_seed{s}" for s in range(3)]
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
-    assert train_batched._common_step(dirs) == 434
+    assert train_batched._common_step(dirs) == 688
     # `weakness` (all nine) no longer resumes: its members share no step, and the error says which.
     dirs, members = _study_members("weakness", STUDY_WEAKNESS, str(WALKING))
-    with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 434"):
+    with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 688"):
         train_batched._common_step(dirs)
     assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
     walking = checkpoint.restore_networks(WALKING).params["human"]
@@ -319,10 +319,10 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
         assert np.abs(moved[d.name] - jax.tree.leaves(walking)[0]).max() > 1e-3
     assert len({float(np.asarray(v).sum()) for v in moved.values()}) == len(moved)
     # The curriculum reached its 0.6 rad floor at alpha 0.75; at 0.25 the episodes passed its 150-step
-    # threshold only after iteration 300, so the tolerance has come down from 1.2 rad to 0.91-0.97.
+    # threshold only after iteration 300, so by 688 the tolerance has come down from 1.2 rad to 0.62-0.65.
     tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
     assert all(tolerance[f"weakness_0.75_seed{s}"] == pytest.approx(0.6) for s in range(3))
-    assert all(0.9 < tolerance[f"weakness_0.25_seed{s}"] < 1.0 for s in range(3))
+    assert all(0.61 < tolerance[f"weakness_0.25_seed{s}"] < 0.66 for s in range(3))
     rows = checkpoint.read_progress(STUDY_WEAKNESS / "weakness_0.25_seed0")
     assert rows[299]["schedule/max_joint_error"] == pytest.approx(1.2)
 
@@ -385,25 +385,30 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
     assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": -2.0}
 
 
-# Stage 3, study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth session).
-STUDY_EXO = RESULTS / "study" / "exo"
+# Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one learning
+# rate for both actors) and `exo_kl` (thirtieth; a KL-adapted rate per actor), each from the alpha-0.5 members.
+STUDY_STAGE_3 = {"exo": (RESULTS / "study" / "exo", 198), "exo_kl": (RESULTS / "study" / "exo_kl", 252)}
 
 
-@pytest.mark.skipif(not STUDY_EXO.is_dir(), reason="no committed stage-3 runs")
-def test_the_committed_stage_3_members_restore_and_study_json_resumes_them():
+@pytest.mark.parametrize("variant", sorted(STUDY_STAGE_3))
+def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(variant):
     from mjx_gait import train, train_batched
 
+    folder, latest = STUDY_STAGE_3[variant]
+    if not folder.is_dir():
+        pytest.skip(f"no committed {variant} runs")
     # The members are pinned to their source's latest step, so the source must exist here.
-    dirs, members = _study_members("exo", STUDY_EXO, init=str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}"))
-    assert sorted(d.name for d in STUDY_EXO.iterdir()) == sorted(d.name for d in dirs)
+    dirs, members = _study_members(variant, folder, init=str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}"))
+    assert sorted(d.name for d in folder.iterdir()) == sorted(d.name for d in dirs)
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)
     step = train_batched._common_step(dirs)
-    assert step == 198
+    assert step == latest
     for seed, d in enumerate(dirs):
         stored = checkpoint.restore_networks(d)
         assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (step, step * 2048 * 16)
         assert stored.run_config.env.exo and stored.run_config.env.alpha_value == 0.5
+        assert stored.run_config.ppo.kl_per_agent == (variant == "exo_kl")
         source_dir = STUDY_WEAKNESS / f"weakness_0.50_seed{seed}"
         assert stored.run_config.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
         source = checkpoint.restore_networks(source_dir)
@@ -413,9 +418,30 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them():
         assert "exo" in stored.params and "exo" not in source.params
         # The curriculum went on from 0.7 rad at stage 2's pace to its 0.6 floor.
         assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)
-        # Still little torque after 198 iterations: the env's mean exo torque (N·m, of 100) in the last
-        # rows, against -4.1 for the fresh actor; it has drifted up since about iteration 100.
+        # Little torque either way: the env's mean exo torque (N·m, of 100) in the last rows, against -4.1
+        # for the fresh actor. With one rate it drifted (to -6.2 / -4.5 / -4.1); with its own rate the exo
+        # learned to give less (-3.3 / -3.6 / -3.4).
         rows = checkpoint.read_progress(d)
         torque = [r["env/exo_torque"] for r in rows[-5:]]
-        assert all(-7.0 < t < -3.5 for t in torque)
-        assert np.mean(torque) < np.mean([r["env/exo_torque"] for r in rows[95:105]])
+        first = np.mean([r["env/exo_torque"] for r in rows[:5]])
+        if variant == "exo":
+            assert all(-7.0 < t < -3.5 for t in torque)
+            assert np.mean(torque) < np.mean([r["env/exo_torque"] for r in rows[95:105]])
+        else:
+            assert all(-4.0 < t < -3.0 for t in torque) and np.mean(torque) > first + 0.15
+            # Its own rate: at the 1e-2 cap in the checkpoint, where the human's is at most 1.2e-4.
+            human_rate, exo_rate, critic_rate = stored.metadata["learning_rate"]
+            assert exo_rate == pytest.approx(1e-2) and human_rate < 1.2e-4 and critic_rate <= human_rate
+
+
+def test_with_its_own_rate_the_exo_actor_moves_fifty_times_as_far_each_iteration():
+    """The diagnosis behind `exo_kl` (README "The study"): under one shared rate the exo's policy barely
+    changed per iteration (mean approx. KL 6e-5 to 1.3e-4); with its own KL-adapted rate, 5.6e-3 to 8.0e-3."""
+    kl = {}
+    for variant, (folder, _) in STUDY_STAGE_3.items():
+        if not folder.is_dir():
+            pytest.skip(f"no committed {variant} runs")
+        kl[variant] = [np.mean([r["approx_kl/exo"] for r in checkpoint.read_progress(d)])
+                       for d in sorted(folder.iterdir())]
+    assert max(kl["exo"]) < 2e-4 and min(kl["exo_kl"]) > 40 * max(kl["exo"])
+    assert np.mean(kl["exo_kl"]) > 50 * np.mean(kl["exo"])  # 80 times over the three seeds
