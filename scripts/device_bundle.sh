@@ -19,7 +19,9 @@ wv=$(${PYTHON:-python3} -c "import importlib.metadata as m; print(m.version('war
 warp=$cache/warp-$wv.tar.xz
 [ -f "$warp" ] && ls "$cache"/whl/*.whl >/dev/null || { echo "no bundle cache in $cache"; exit 1; }
 limit=${CALL_LIMIT:-$((64 * 1024 * 1024))}
-room=$((limit - tree - 2 * 1024 * 1024))  # the tree travels with every call; 2 MiB to spare
+# The tree travels with every call. 5 MiB to spare: the device tool counts some overhead past the files'
+# bytes (2026-12-24: a 16.1 MB part beside a 48.9 MB tree, 2 MiB under 64 MiB, was refused).
+room=$((limit - tree - 5 * 1024 * 1024))
 ((room > 0)) || {  # refused before an earlier split is touched
   echo "the tree ($tree bytes) leaves no room in a call of $limit bytes"; exit 1; }
 rm -rf .whl .dw

@@ -387,7 +387,8 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
 
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one learning
 # rate for both actors) and `exo_kl` (thirtieth; a KL-adapted rate per actor), each from the alpha-0.5 members.
-STUDY_STAGE_3 = {"exo": (RESULTS / "study" / "exo", 198), "exo_kl": (RESULTS / "study" / "exo_kl", 252)}
+# `exo_kl` is the study's stage 3 (results/study/); `exo` stays beside it as the comparison.
+STUDY_STAGE_3 = {"exo": (RESULTS / "exo_one_rate", 198), "exo_kl": (RESULTS / "study" / "exo_kl", 252)}
 
 
 @pytest.mark.parametrize("variant", sorted(STUDY_STAGE_3))

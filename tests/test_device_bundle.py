@@ -11,7 +11,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "device_bundle.sh"
-SPARE = 2 * 1024 * 1024  # the script's margin beside the tree
+SPARE = 5 * 1024 * 1024  # the script's margin beside the tree
 
 
 def _tree_bytes():
