@@ -11,8 +11,8 @@ arguments, e.g. `["--preset", "walk", "--env", "observe_heading=true"]`) into `R
 where a run exists, so a sweep continues across GPU periods. `--concurrent` runs them side by side on one
 GPU (each gets a share of its memory; the GPU time-slices between them, so they see the same conditions
 and compile in parallel on the host's cores); otherwise one after another.
-`collect` copies each variant's `progress.csv` and run config (a batched variant's: each member run's, as
-`<variant>--<member>`) into
+`collect` copies each variant's `progress.csv`, gzipped as `<variant>.csv.gz`, and run config (a batched
+variant's: each member run's, as `<variant>--<member>`) into
 `benchmarks/results/sweeps/<date>_<device>_<name>/` with `sweep.json` (device, variants, arguments) and
 `overlay.png`: episode length, reward per step, each reward term, explained variance, approx-KL, clip
 fraction, action std, fall and off-reference rates, a curriculum's tolerance and env steps/s against env
@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import gzip
 import json
 import math
 import os
@@ -190,7 +191,8 @@ def collect(args) -> Path:
         for curve, run_dir in runs.items():
             progress = run_dir / "progress.csv"
             if progress.is_file():
-                shutil.copy(progress, out / f"{curve}.csv")
+                write_curve(progress, out / f"{curve}.csv.gz")
+                (out / f"{curve}.csv").unlink(missing_ok=True)  # an earlier collect's plain copy
                 found[curve] = len(read_csv(progress))
             config = run_dir / "run_config.json"
             if config.is_file():
@@ -204,8 +206,29 @@ def collect(args) -> Path:
     return out
 
 
+def write_curve(progress: Path, path: Path) -> None:
+    """progress.csv gzipped: the curves are most of a sweep folder's bytes, and every GPU call carries the
+    tree. mtime=0 keeps the bytes reproducible."""
+    path.write_bytes(gzip.compress(progress.read_bytes(), mtime=0))
+
+
+def curve_files(folder: Path) -> dict[str, Path]:
+    """A sweep folder's curves by name: `<curve>.csv.gz`, or `<curve>.csv` in folders collected before."""
+    files = {}
+    for path in sorted([*folder.glob("*.csv.gz"), *folder.glob("*.csv")]):
+        name = path.name.removesuffix(".gz").removesuffix(".csv")
+        if name in files:
+            raise SystemExit(
+                f"sweep: {str(folder)!r} holds curve {name!r} twice ({files[name].name}, {path.name})"
+            )
+        files[name] = path
+    # In the order of the plain file names, as before the gzip, so each line keeps its colour.
+    return dict(sorted(files.items(), key=lambda item: f"{item[0]}.csv"))
+
+
 def read_csv(path: Path) -> list[dict[str, float]]:
-    with path.open(newline="") as f:
+    opener = gzip.open if path.name.endswith(".gz") else open
+    with opener(path, "rt", newline="") as f:
         rows = list(csv.DictReader(f))
     out = []
     for row in rows:
@@ -238,9 +261,9 @@ def plot(folder: str | os.PathLike) -> Path:
     import matplotlib.pyplot as plt
 
     folder = Path(folder)
-    curves = {p.stem: read_csv(p) for p in sorted(folder.glob("*.csv"))}
+    curves = {name: read_csv(p) for name, p in curve_files(folder).items()}
     if not curves:
-        raise SystemExit(f"sweep: no variant curves (*.csv) in {str(folder)!r}")
+        raise SystemExit(f"sweep: no variant curves (*.csv.gz, *.csv) in {str(folder)!r}")
     meta = json.loads((folder / "sweep.json").read_text()) if (folder / "sweep.json").is_file() else {}
     cols = 4
     rows_n = math.ceil(len(PANELS) / cols)

@@ -8,6 +8,7 @@ and leave behind is what a user would see.
 
 import dataclasses
 import functools
+import gzip
 import json
 import os
 import subprocess
@@ -471,12 +472,18 @@ def test_sweep_collect_gives_a_batched_variant_one_curve_per_member_run(tmp_path
         (run / "progress.csv").write_text(f"iteration,env_steps,episode/length\n1,100,{length}\n")
     (root / "batched" / "stray").mkdir()  # no run_config.json: not a member run
     (root / "variants.json").write_text(json.dumps({"single": [], "batched": ["--seeds", "2"]}))
-    out = sweep.main(["collect", "--root", str(root), "--name", "t", "--device", "cpu",
-                      "--out", str(tmp_path / "out")])
-    assert out == 0
     collected = tmp_path / "out"
-    assert sorted(p.name for p in collected.glob("*.csv")) == [
-        "batched--weakness_0.25_seed1.csv", "batched--weakness_0.75_seed0.csv", "single.csv"]
+    collected.mkdir()
+    (collected / "single.csv").write_text("iteration\n1\n")  # an earlier collect's plain copy
+    out = sweep.main(
+        ["collect", "--root", str(root), "--name", "t", "--device", "cpu", "--out", str(collected)]
+    )
+    assert out == 0
+    assert sorted(p.name for p in collected.glob("*.csv*")) == [
+        "batched--weakness_0.25_seed1.csv.gz",
+        "batched--weakness_0.75_seed0.csv.gz",
+        "single.csv.gz",
+    ]
     assert json.loads((collected / "batched--weakness_0.75_seed0.run_config.json").read_text()) == {
         "member": "weakness_0.75_seed0"}
     assert json.loads((collected / "sweep.json").read_text())["iterations"] == {
@@ -484,3 +491,50 @@ def test_sweep_collect_gives_a_batched_variant_one_curve_per_member_run(tmp_path
     rows = {line.split("|")[1].strip() for line in (collected / "summary.md").read_text().splitlines()
             if line.startswith("| ") and "---" not in line}
     assert {"single", "batched--weakness_0.75_seed0", "batched--weakness_0.25_seed1"} <= rows
+
+
+def test_sweep_collect_gzips_each_curve_byte_for_byte_and_reproducibly(tmp_path):
+    from benchmarks import sweep
+
+    root = tmp_path / "root"
+    (root / "v").mkdir(parents=True)
+    progress = root / "v" / "progress.csv"
+    progress.write_bytes(b"iteration,env_steps,episode/length\r\n1,100,5\n2,200,nan\n3,300,7.25\n")
+    (root / "variants.json").write_text(json.dumps({"v": []}))
+    for out in ("a", "b"):
+        sweep.main(
+            ["collect", "--root", str(root), "--name", "t", "--device", "cpu", "--out", str(tmp_path / out)]
+        )
+    assert gzip.decompress((tmp_path / "a" / "v.csv.gz").read_bytes()) == progress.read_bytes()
+    # mtime=0 and no file name in the header: the same curve gives the same bytes.
+    assert (tmp_path / "a" / "v.csv.gz").read_bytes() == (tmp_path / "b" / "v.csv.gz").read_bytes()
+    assert not (tmp_path / "a" / "v.csv").exists()
+    assert repr(sweep.read_csv(tmp_path / "a" / "v.csv.gz")) == repr(sweep.read_csv(progress))  # nan != nan
+
+
+def test_sweep_plot_reads_a_folder_of_gzipped_and_plain_curves(tmp_path):
+    from benchmarks import sweep
+
+    def curve(length):
+        return "iteration,env_steps,episode/length\n" + "".join(
+            f"{i},{i * 1000},{length}\n" for i in range(1, 13)
+        )
+
+    (tmp_path / "old.csv").write_text(curve(4))  # a folder collected before the gzip
+    (tmp_path / "new.csv.gz").write_bytes(gzip.compress(curve(9).encode(), mtime=0))
+    (tmp_path / "new.run_config.json").write_text("{}")
+    assert list(sweep.curve_files(tmp_path)) == ["new", "old"]  # the stem of x.csv.gz is x
+    assert sweep.plot(tmp_path) == tmp_path / "overlay.png"
+    rows = {
+        r[0]: r
+        for r in (
+            [c.strip() for c in line.strip("|").split("|")]
+            for line in (tmp_path / "summary.md").read_text().splitlines()
+            if line.startswith("| ") and "---" not in line
+        )
+    }
+    assert rows["old"][3] == "4.0" and rows["new"][3] == "9.0"  # episode length
+    assert set(rows) == {"variant", "old", "new"}
+    (tmp_path / "old.csv.gz").write_bytes(gzip.compress(curve(4).encode(), mtime=0))
+    with pytest.raises(SystemExit, match="holds curve 'old' twice"):
+        sweep.plot(tmp_path)
