@@ -282,7 +282,8 @@ def plot(folder: str | os.PathLike) -> Path:
     fig.suptitle(f"sweep {meta.get('name', folder.name)} on {meta.get('device', '?')}", fontsize=10)
     fig.tight_layout()
     path = folder / "overlay.png"
-    fig.savefig(path, dpi=110)
+    # 100 dpi (was 110): the 7-point ticks and legend still read, in 12 % fewer bytes that GPU calls carry.
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     table = folder / "summary.md"
     # Episode length alone cannot rank a stricter termination rule. The joint error is the one the run's
