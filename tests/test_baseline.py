@@ -354,12 +354,13 @@ def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-@pytest.mark.parametrize("variant", ["exo", "exo_kl"])
+@pytest.mark.parametrize("variant", ["exo", "exo_kl", "exo_explore"])
 def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(variant):
     """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
     (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
     near zero torque, the curriculum from 0.7 rad at stage 2's pace. `exo_kl` is the same with one
-    KL-adapted learning rate per actor (ppo.kl_per_agent)."""
+    KL-adapted learning rate per actor (ppo.kl_per_agent); `exo_explore` is `exo_kl` with the exo's initial
+    exploration std e^-1 (0.37) instead of e^-2: its mean still starts near zero torque."""
     from mjx_gait import train, train_batched
     from mjx_gait.env import GaitEnv
 
@@ -369,7 +370,7 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
     weakness = json.loads((STUDY_WEAKNESS / "weakness_0.50_seed0" / "run_config.json").read_text())["env"]
     for seed, member in enumerate(members):
         assert member.env.exo and member.env.alpha_value == 0.5 and member.stage == "exo"
-        assert member.ppo.kl_per_agent == (variant == "exo_kl") and member.ppo.desired_kl == 0.01
+        assert member.ppo.kl_per_agent == (variant != "exo") and member.ppo.desired_kl == 0.01
         assert member.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
         # Stage 2's pace, (0.6 - 1.2) / 8M per env step, over the shorter span 0.7 -> 0.6.
         pace = (member.env.max_joint_error - member.env.max_joint_error_start) / member.env.curriculum_steps
@@ -382,7 +383,9 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
         assert "exo" not in params  # newly initialized by the run
     # The fresh exo actor: the walk preset's, about -4 N·m on average (tests/test_ppo.py derives it).
     net = members[0].ppo.network
-    assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": -2.0}
+    std = -1.0 if variant == "exo_explore" else -2.0
+    assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": std}
+    assert net.log_std_init == -1.0  # the human's, as in every other stage
 
 
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one learning
