@@ -4,6 +4,7 @@ import functools
 
 import jax
 import numpy as np
+from brax.envs.fast import Fast
 
 
 def test_brax_ppo_trains_on_gait_env():
@@ -25,6 +26,9 @@ def test_brax_ppo_trains_on_gait_env():
         unroll_length=8,
         num_updates_per_batch=1,
         num_evals=0,  # no evaluator: one compiled env step fewer on the CI machine
+        # brax still resets its evaluator's envs once (num_evals=0 never steps them): brax's trivial test
+        # env stands in, sparing a compile of the gait env's reset (about 17 s on 2 CPU cores).
+        eval_env=Fast(),
         seed=0,
         normalize_observations=True,
         network_factory=functools.partial(
@@ -34,6 +38,10 @@ def test_brax_ppo_trains_on_gait_env():
     normalizer = params[0]
     assert int(normalizer.count) >= 32  # observations from the rollouts went through brax
     policy = make_policy(params, deterministic=True)
-    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    # The normalizer's running mean of the observations the rollouts produced: an observation dict of
+    # the env's own layout and values, without compiling another reset of the gait env.
+    obs = jax.tree.map(np.asarray, normalizer.mean)
+    assert {k: v.shape for k, v in obs.items()} == {k: tuple(s) for k, s in env.observation_size.items()}
+    assert all(np.isfinite(v).all() and np.abs(v).max() > 0 for v in obs.values())
     action, _ = policy(jax.tree.map(lambda x: x[None], obs), jax.random.PRNGKey(1))
     assert action.shape == (1, 26) and np.isfinite(np.asarray(action)).all()
