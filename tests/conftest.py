@@ -63,6 +63,20 @@ def exo_env():
     return make_env(exo=True)
 
 
+# XLA options for programs of tests that check what the env computes, not how fast: LLVM at -O0 compiles
+# the gait env's step in about half the time (it then runs about 7x slower: these tests step it a few
+# times). Per program only: suite-wide it changed a training test's numbers (results/NOTES.md).
+QUICK_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+@pytest.fixture(scope="session")
+def quick_compile():
+    return QUICK_COMPILE
+
+
 @pytest.fixture(scope="session")
 def exo_env_fns(exo_env):
-    return jax.jit(exo_env.reset), jax.jit(exo_env.step)
+    return (
+        jax.jit(exo_env.reset, compiler_options=QUICK_COMPILE),
+        jax.jit(exo_env.step, compiler_options=QUICK_COMPILE),
+    )

@@ -193,7 +193,8 @@ def test_adaptive_curriculum_tightens_while_episodes_stay_long_and_loosens_when_
         dataclasses.replace(cur.config, max_joint_error_start=None, curriculum_steps=0)
 
 
-def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch):
+def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch,
+                                                              quick_compile):
     """A fault planted inside env 0's control step (substep 11 of 40 returns NaN velocities): no substep
     of either env is handed a non-finite carried state, env 0 ends its episode back where its control
     step began, env 1 steps as if alone."""
@@ -215,7 +216,7 @@ def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_f
     monkeypatch.setattr(env_lib.mjx, "step", faulty_step)
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
     actions = jnp.zeros((2, 27))
-    out = jax.jit(jax.vmap(exo_env.step))(batch, actions)
+    out = jax.jit(jax.vmap(exo_env.step), compiler_options=quick_compile)(batch, actions)
     jax.effects_barrier()
     monkeypatch.undo()
     seen = np.concatenate([np.ravel(x) for x in inputs_finite])
@@ -231,11 +232,12 @@ def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_f
                                atol=1e-5)
 
 
-def test_batched_alpha_changes_right_forces_only(exo_env, exo_env_fns):
+def test_batched_alpha_changes_right_forces_only(exo_env, exo_env_fns, quick_compile):
     s = exo_env_fns[0](jax.random.PRNGKey(3))  # the compiled reset (an eager one dispatches op by op)
     d = s.pipeline_state.replace(act=jnp.full(26, 0.5), ctrl=jnp.zeros(exo_env.sys.nu))
     models = jax.vmap(exo_env.with_strength)(jnp.array([1.0, 0.5]))
-    forces = jax.jit(jax.vmap(lambda m: mjx.forward(m, d).actuator_force, in_axes=(0,)))(models)
+    forward = jax.vmap(lambda m: mjx.forward(m, d).actuator_force, in_axes=(0,))
+    forces = jax.jit(forward, compiler_options=quick_compile)(models)
     forces = np.asarray(forces)[:, :26]
     np.testing.assert_allclose(forces[1, :13], 0.5 * forces[0, :13], rtol=1e-5)
     np.testing.assert_allclose(forces[1, 13:], forces[0, 13:], rtol=1e-6)
@@ -262,7 +264,7 @@ def _right_left(env):
     return ids[:13], ids[13:]
 
 
-def test_env_at_half_strength_is_weakened_once(exo_env, exo_env_fns, half_env):
+def test_env_at_half_strength_is_weakened_once(exo_env, exo_env_fns, half_env, quick_compile):
     # 0.5 is exact in binary: weakened once, F0 is 0.5 x full strength to the bit (twice: 0.25 x); the
     # float32 mjx.Model holds those values rounded, so 0.5 x the full one's too.
     right, left = _right_left(half_env)
@@ -278,7 +280,7 @@ def test_env_at_half_strength_is_weakened_once(exo_env, exo_env_fns, half_env):
     # The critic observes the configured scales, and the physics runs at them: from the same reset pose
     # the passive forces (act = 0) of the right leg are half the full-strength env's, the left leg's equal.
     key = jax.random.PRNGKey(3)
-    full, half = exo_env_fns[0](key), jax.jit(half_env.reset)(key)
+    full, half = exo_env_fns[0](key), jax.jit(half_env.reset, compiler_options=quick_compile)(key)
     critic = np.asarray(half.obs["critic"])
     # After the state (65) and the reference (10); compiled, XLA divides by F0 as a multiply by its
     # rounded reciprocal, so to round-off (twice or not at all would be 0.25 or 1 on the right leg).
