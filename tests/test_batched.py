@@ -282,7 +282,7 @@ def test_member_grid_is_condition_major_and_checked():
 
 
 @pytest.mark.parametrize("impl", ["jax", "warp"])
-def test_gait_env_members_step_with_their_own_strength(impl, exo_env):
+def test_gait_env_members_step_with_their_own_strength(impl, exo_env, quick_compile):
     # The batched reset only (a whole gait-env iteration compiles for minutes on a CPU): the privileged
     # critic observation holds the strength scales of the model each env was reset with, which is the
     # model it steps with (one per env, `strength_randomization`). With impl="warp", a model batched
@@ -293,7 +293,8 @@ def test_gait_env_members_step_with_their_own_strength(impl, exo_env):
     config = dataclasses.replace(ppo.PRESETS["tiny"], num_envs=2, minibatch_size=8, unroll_length=4)
     grid = batched.member_grid([1.0, 0.5, 0.25], [0])
     init_fn, _ = batched.make_batched_ppo(exo_env, config, [a for a, _ in grid])
-    state = init_fn(batched.member_keys(grid))
+    keys = batched.member_keys(grid)
+    state = init_fn.lower(keys).compile(compiler_options=quick_compile)(keys)  # tests/conftest.py
     critic = np.asarray(state.env_state.obs["critic"])
     assert critic.shape == (3, 2, 102)
     scales = critic[..., 75:101]  # after the 65-D state and the 10 reference angles
