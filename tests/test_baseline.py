@@ -19,7 +19,7 @@ PRETRAIN = RESULTS / "baseline_paper_rules"  # its initialization (the paper's t
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
-def test_committed_baseline_restores_on_this_host_and_acts():
+def test_committed_baseline_restores_on_this_host_and_acts(quick_compile):
     from mjx_gait.env import GaitEnv
 
     stored = checkpoint.restore_networks(BASELINE)  # verifies the stored checksums
@@ -38,7 +38,7 @@ def test_committed_baseline_restores_on_this_host_and_acts():
     assert total < 5 * 2**20
     env = GaitEnv(dataclasses.replace(run.env, impl="jax"))  # trained with warp on a GPU
     loaded = checkpoint.load_policy(BASELINE, env=env)
-    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    obs = jax.jit(env.reset, compiler_options=quick_compile)(jax.random.PRNGKey(0)).obs  # conftest.py
     action = np.asarray(loaded.policy_fn(obs))
     assert action.shape == (env.action_size,) and np.all(np.abs(action) <= 1.0)
     # Trained, not fresh: its actions differ from those of the same networks at their initialization.
@@ -149,7 +149,9 @@ def test_the_committed_curriculum_runs_restore_and_their_sweep_variants_resume_t
 
 
 @pytest.mark.skipif(not (WALKING.is_dir() and MIRRORADAPT.is_dir()), reason="no committed walking baseline")
-def test_the_walking_baseline_is_the_curriculum_runs_checkpoint_1000_with_its_evaluation_and_video():
+def test_the_walking_baseline_is_the_curriculum_runs_checkpoint_1000_with_its_evaluation_and_video(
+    quick_compile,
+):
     from mjx_gait.env import GaitEnv
 
     stored = checkpoint.restore_networks(WALKING)
@@ -162,7 +164,7 @@ def test_the_walking_baseline_is_the_curriculum_runs_checkpoint_1000_with_its_ev
     assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)  # at the floor from 584
     # It acts on the CPU (trained with warp on a GPU), and not as the run's later checkpoint does.
     env = GaitEnv(dataclasses.replace(stored.run_config.env, impl="jax"))
-    obs = jax.jit(env.reset)(jax.random.PRNGKey(0)).obs
+    obs = jax.jit(env.reset, compiler_options=quick_compile)(jax.random.PRNGKey(0)).obs  # conftest.py
     action = np.asarray(checkpoint.load_policy(WALKING, env=env).policy_fn(obs))
     later = np.asarray(checkpoint.load_policy(MIRRORADAPT, env=env).policy_fn(obs))
     assert np.all(np.abs(action) <= 1.0) and np.abs(action - later).max() > 1e-3
