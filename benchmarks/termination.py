@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
@@ -56,12 +57,13 @@ def culprits(errors: np.ndarray, alive: np.ndarray, tolerance: float, names) -> 
 
 
 def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, seed: int, stochastic: bool,
-                   record, schedule=None):
+                   record, schedule=None, compiler_options=None):
     """`n_steps` control steps of `n_envs` envs from fresh resets under the env's own rules (no reset
     after an episode ends), actions from `policy` (`ppo.make_policy`) deterministic or sampled as in
     training; a curriculum's `schedule` (checkpoint metadata) sets the tolerance where training left it.
     Returns (host `record(batched state)` after each step, stacked [T, ...], `alive` [T, B]: whether that
-    step still belongs to the env's own episode, the step that ends it included)."""
+    step still belongs to the env's own episode, the step that ends it included). `compiler_options`:
+    XLA's, for the rollout's program (e.g. a quicker compile for a test)."""
     import jax
     import jax.numpy as jnp
 
@@ -75,7 +77,7 @@ def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, s
         state = jax.vmap(env.step)(state, jnp.where(stochastic, sampled, mean))
         return (state, alive * (1.0 - state.done)), (record(state), alive)
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=compiler_options)
     def run(key, stochastic):
         key_reset, key_noise = jax.random.split(key)
         with env.sized_for(n_envs):
@@ -90,7 +92,7 @@ def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, s
 
 
 def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed: int = 0,
-                   impl: str = "jax", stochastic: bool = False) -> dict:
+                   impl: str = "jax", stochastic: bool = False, compiler_options=None) -> dict:
     """The checkpoint's rollout, deterministic or (`stochastic`) with the actors' own action noise, as in
     training: absolute joint errors [T, B, J], `alive` [T, B], the env's own `joint_error` metric
     [T, B] (its rule's measure), joint names and the env config."""
@@ -114,7 +116,7 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
         return jnp.abs(jax.vmap(env.joint_errors)(state.pipeline_state)), state.metrics["joint_error"]
 
     (errors, own), alive = policy_rollout(env, policy, net.params, net.normalizer, n_envs, n_steps, seed,
-                                          stochastic, record, schedule)
+                                          stochastic, record, schedule, compiler_options)
     return {"errors": errors, "alive": alive, "joint_error": own,
             "names": tuple(env.reference.joint_names), "config": config}
 

@@ -38,22 +38,25 @@ def test_bad_tolerances_are_named():
         termination.main(["--checkpoint", str(BASELINE), "--rms", "0.5,0"])
 
 
-def _rollout_errors(**kwargs):
+def _rollout_errors(compiler_options, **kwargs):
     # Both modes are one program (the mode is traced); from empty tracing caches both lower to the same
     # text, so the second finds the first's executable in the persistent compilation cache (~1 min on CPU).
     jax.clear_caches()
-    return termination.rollout_errors(BASELINE, n_envs=2, seconds=0.1, **kwargs)
+    # At LLVM -O0 (tests/conftest.py): three control steps, the compile is the cost.
+    return termination.rollout_errors(
+        BASELINE, n_envs=2, seconds=0.1, compiler_options=compiler_options, **kwargs
+    )
 
 
 @pytest.fixture(scope="module")
-def deterministic():
-    return _rollout_errors()
+def deterministic(quick_compile):
+    return _rollout_errors(quick_compile)
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
 @pytest.mark.parametrize("stochastic", [False, True])
-def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
-    out = _rollout_errors(stochastic=True) if stochastic else deterministic
+def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic, quick_compile):
+    out = _rollout_errors(quick_compile, stochastic=True) if stochastic else deterministic
     errors, alive = out["errors"], out["alive"]
     assert errors.shape == (3, 2, 10) and alive[0].all()
     assert out["config"].termination == "rms"  # the baseline's own rule: its metric is their RMS
@@ -67,7 +70,9 @@ def test_rollout_errors_are_the_envs_own_measure(stochastic, deterministic):
 
 
 @pytest.mark.skipif(not BASELINE.is_dir(), reason="no committed baseline")
-def test_a_curriculum_checkpoint_is_judged_under_the_tolerance_it_was_trained_with_last(tmp_path):
+def test_a_curriculum_checkpoint_is_judged_under_the_tolerance_it_was_trained_with_last(
+    tmp_path, quick_compile
+):
     import json
     import shutil
 
@@ -81,6 +86,6 @@ def test_a_curriculum_checkpoint_is_judged_under_the_tolerance_it_was_trained_wi
     metadata = json.loads(metadata_file.read_text())
     # Where training left it: tighter than any error of a step, so every episode ends on its first.
     metadata_file.write_text(json.dumps({**metadata, "schedule": {"max_joint_error": 1e-3}}))
-    out = termination.rollout_errors(run, n_envs=2, seconds=0.1)
+    out = termination.rollout_errors(run, n_envs=2, seconds=0.1, compiler_options=quick_compile)
     assert out["config"].max_joint_error == pytest.approx(1e-3)
     np.testing.assert_array_equal(out["alive"], [[True, True], [False, False], [False, False]])
