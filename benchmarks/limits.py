@@ -231,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
+def main(argv: Sequence[str] | None = None, compiler_options: dict | None = None) -> dict:
+    """The CLI; `compiler_options`: XLA's for the rollout's program (e.g. a quicker compile for a test)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.n_envs < 1:
@@ -267,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                 "obs": state.obs, "q_err": q - q_ref}
 
     out, alive = termination.policy_rollout(env, policy, params, normalizer, args.n_envs, n_steps, args.seed,
-                                            stochastic, record, schedule)
+                                            stochastic, record, schedule, compiler_options)
     step_time = (np.arange(n_steps) + 1) * cfg.ctrl_dt
     keep = alive & (step_time >= args.skip)[:, None]  # [T, B]
     states = {k: out[k][keep] for k in ("qpos", "qvel", "act", "ctrl")}

@@ -175,13 +175,14 @@ def test_tracking_shortfall_is_the_hand_computed_share_of_eq_4a():
     assert perfect["kernel_mean"] == 1.0 and all(a["share"] == 0.0 for a in perfect["angles"].values())
 
 
-def test_the_cli_on_the_committed_baseline_writes_its_tables(tmp_path, capsys):
+def test_the_cli_on_the_committed_baseline_writes_its_tables(tmp_path, capsys, quick_compile):
     """One short rollout end to end (compiles the env step once): the recorded batch reaches every table."""
     from mjx_gait import reward as reward_lib
 
     root = limits.Path(limits.__file__).resolve().parent.parent
     result = limits.main(["--checkpoint", str(root / "results/baseline_311"), "--n-envs", "2",
-                          "--seconds", "0.4", "--skip", "0", "--out", str(tmp_path)])
+                          "--seconds", "0.4", "--skip", "0", "--out", str(tmp_path)],
+                         compiler_options=quick_compile)  # LLVM -O0 (tests/conftest.py): 12 steps
     assert result["n_states"] == 2 * 12  # 0.4 s at 30 Hz, both envs upright this early
     tracking = result["tracking"]
     assert tuple(tracking["angles"]) == reward_lib.QPOS_TERMS
