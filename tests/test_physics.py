@@ -1,6 +1,7 @@
 """MJX against native MuJoCo: float64 must match to round-off; float32 must stay close and finite."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -19,9 +20,13 @@ print(json.dumps(out))
 """
 
 
-def test_float64_matches_native_with_and_without_exo():
-    # x64 must be switched on before JAX creates arrays, so this runs in its own interpreter.
-    proc = subprocess.run([sys.executable, "-c", _X64], capture_output=True, text=True, timeout=900)
+def test_float64_matches_native_with_and_without_exo(quick_compile):
+    # x64 must be switched on before JAX creates arrays, so this runs in its own interpreter. Compiled at
+    # LLVM -O0 (tests/conftest.py; 73 -> 52 s): it checks MJX's arithmetic, not XLA's codegen, and leaves
+    # native by the same 1e-15 rad and 1e-13 rad/s either way; the float32 test below keeps the default.
+    flags = [os.environ.get("XLA_FLAGS", ""), *(f"--{k}={v}" for k, v in quick_compile.items())]
+    env = {**os.environ, "XLA_FLAGS": " ".join(f for f in flags if f)}
+    proc = subprocess.run([sys.executable, "-c", _X64], capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     for exo, res in out.items():
