@@ -9,6 +9,7 @@ separates the maps (exact to rounding there) from the model's own asymmetry, mea
 
 import copy
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -224,7 +225,7 @@ def test_native_physics_commutes_with_the_mirror(env, mirror, lift):
     assert dv_stock > 1e3 * max(dv, 1e-12)
 
 
-def test_env_observation_commutes_with_the_mirror(env, mirror):
+def test_env_observation_commutes_with_the_mirror(env, mirror, quick_compile):
     """`GaitEnv`'s observation of the mirror image of a state half a cycle on is `mirror_maps()["obs"]` of
     the state's observation (MJX, float32, the symmetrized model: contact forces included)."""
     sym = _symmetrized(env.mj_model, mirror)
@@ -232,7 +233,7 @@ def test_env_observation_commutes_with_the_mirror(env, mirror):
     sym_env.mj_model, sym_env.sys = sym, put_model(sym, "jax")
     obs_map = env.mirror_maps()["obs"]
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=quick_compile)  # LLVM -O0 (tests/conftest.py)
     def observe(qpos, qvel, act, time):
         data = sym_env.make_data().replace(qpos=qpos, qvel=qvel, act=act, time=time)
         return sym_env._observation(mjx.forward(sym_env.sys, data), jnp.zeros(()))["state"]
