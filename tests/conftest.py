@@ -15,33 +15,38 @@ jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_C
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 # The files that compile MJX programs, longest first (each about 0.5-3.5 minutes on 2 CPU cores with a
-# cold compilation cache, measured 2026-12-16), so that the files of seconds fill the end; files not named
-# follow in their usual (alphabetical) order. xdist's loadfile scheduling hands a worker the next file of
-# this order whenever it has two tests or fewer left; by default it first sorts the files by test count,
-# which leaves these one- and two-test files for the end, where one worker may still run several of them
-# while the other idles. tests/test_evaluate.py comes first, so that its worker traces the zero-policy
-# rollout as a fresh process does (the same program text, so the same persistent-cache key): that is
-# notebooks/03_study's unassisted evaluation, which then finds it compiled.
+# cold compilation cache; order from a profiled run on 2026-12-24 less the -O0 savings), so that the files
+# of seconds fill the end; files not named follow in their usual (alphabetical) order. xdist's loadfile
+# scheduling hands a worker the next file of this order whenever it has two tests or fewer left; by
+# default it first sorts the files by test count, which leaves these one- and two-test files for the end,
+# where one worker may still run several of them while the other idles. tests/test_evaluate.py comes
+# first, so that its worker traces the zero-policy rollout as a fresh process does (the same program
+# text, so the same persistent-cache key): that is notebooks/03_study's unassisted evaluation, which then
+# finds it compiled.
 FILE_ORDER = (
     "test_evaluate.py",
     "test_training_gait.py",
-    "test_env.py",
-    "test_brax_ppo.py",
-    "test_batched.py",
     "test_notebook_03_study.py",
+    "test_batched.py",
+    "test_ppo.py",
     "test_physics.py",
     "test_notebook_02_train.py",
     "test_cpu_batch.py",
+    "test_brax_ppo.py",
     "test_notebook_01_model_and_env.py",
-    "test_ppo.py",
-    "test_train_cli.py",
-    "test_distributed.py",
-    "test_checkpoint.py",
     "test_termination.py",
+    "test_env.py",
+    "test_checkpoint.py",
+    "test_train_cli.py",
     "test_limits.py",
-    "test_train_devices.py",
-    "test_warp.py",
+    "test_distributed.py",
     "test_cli_light.py",
+    "test_train_devices.py",
+    "test_baseline.py",
+    "test_symmetry.py",
+    "test_warp.py",
+    "test_reference.py",
+    "test_metrics.py",
 )
 
 
