@@ -390,9 +390,9 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
     assert net.log_std_init == -1.0  # the human's, as in every other stage
 
 
-# Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one learning
-# rate for both actors) and `exo_kl` (thirtieth; a KL-adapted rate per actor), each from the alpha-0.5 members.
-# `exo_kl` is the study's stage 3 (results/study/); `exo` stays beside it as the comparison.
+# Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one
+# learning rate for both actors) and `exo_kl` (thirtieth; a KL-adapted rate per actor), each from the
+# alpha-0.5 members. `exo_kl` is the study's stage 3 (results/study/); `exo` stays beside it to compare.
 STUDY_STAGE_3 = {"exo": (RESULTS / "exo_one_rate", 198), "exo_kl": (RESULTS / "study" / "exo_kl", 252)}
 
 
