@@ -175,8 +175,8 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
 
 
-# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 434, 0.5 + exo at 198
-# (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-24, twenty-ninth session).
+# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 688, 0.5 + exo from
+# `exo_kl` at 252 (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-24, thirtieth session).
 STUDY_EVAL = RESULTS / "study" / "eval_cpu"
 
 
@@ -193,30 +193,33 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
     assert all(len(runs) == 3 for runs in seeds.values())
     assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
     assert pooled[Condition(1.0)]["source"] == "results/study/control/weakness_1.00_seed0"
-    # Every seed of every condition but 0.25 walks the 20 s; at 0.25 3 of 32 envs fall in each seed
-    # (9 %): the "every condition walks" (<= 5 %) does not hold yet at 0.25.
+    # Every condition but 0.25 walks the 20 s (the exo's seed 1 loses 1 of 32, 3 %); at 0.25 2, 3 and 4 of
+    # 32 envs fall (9 % in all), within about 2 s of the reset: the "every condition walks"
+    # (<= 5 %) does not hold yet at 0.25.
     falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
     assert falls == {"alpha=1.00": [0, 0, 0], "alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0],
-                     "alpha=0.25": [3, 3, 3], "alpha=0.50+exo": [0, 0, 0]}
-    # After 198 iterations the deterministic exo actor gives -2.8 to -4.9 N·m over the gait cycle on
-    # average (of 100), at most -15 N·m: the exo directions below compare mostly more training.
+                     "alpha=0.25": [2, 3, 4], "alpha=0.50+exo": [0, 1, 0]}
+    assert all(s["fall_time_mean"] < 2.5 for s in seeds["alpha=0.25"])
+    # The exo actor with its own rate learned to give less torque than it started with: the deterministic
+    # actor's -1.7 to -2.6 N·m over the gait cycle on average (of 100), at most -11 N·m, so the exo rows
+    # still compare mostly more training at alpha 0.5, not assistance.
     torque = [np.asarray(s["exo_torque_mean"], float) for s in seeds["alpha=0.50+exo"]]
-    assert all(-5.5 < x.mean() < -2.5 and -16.0 < x.min() < -8.0 for x in torque)
+    assert all(-3.0 < x.mean() < -1.5 and -12.0 < x.min() < -6.0 for x in torque)
     values = {}
     for label, runs in seeds.items():
         each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
         values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
     assert checked == {
-        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 8.5 %
-        "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.988
-        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.78 m/s
-        # left share 0.59, 0.55, 0.51, 0.55
+        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.4 %
+        "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.987
+        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.92 m/s
+        # left share 0.59, 0.55, 0.51, 0.56
         "peak force shifts to the left leg with weakness (left share of L + R)": False,
-        "the exo at alpha 0.5 lowers |ankle ROM SI|": True,  # 7.8 -> 4.5 %
-        "the exo at alpha 0.5 raises ankle r": True,  # 0.984 -> 0.984, by less than 0.001
+        "the exo at alpha 0.5 lowers |ankle ROM SI|": True,  # 7.8 -> 5.4 %
+        "the exo at alpha 0.5 raises ankle r": False,  # 0.984 -> 0.983
     }
-    assert values[Condition(0.5, exo=True)]["ankle_r"] - values[Condition(0.5)]["ankle_r"] < 1e-3
+    assert abs(values[Condition(0.5, exo=True)]["ankle_r"] - values[Condition(0.5)]["ankle_r"]) < 2e-3
     words = {True: "holds", False: "does not hold", None: "not measured"}
     table = (STUDY_EVAL / "directions.md").read_text()
     for claim, holds in checked.items():
