@@ -465,7 +465,7 @@ def evaluate_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="study folders (python -m mjx_gait.train --study, or the member runs of train "
         "--alphas/--seeds): the runs directly in them, per condition (every seed), each condition from "
-        "the first DIR that holds it (e.g. results/study/weakness results/study/exo results); the zero "
+        "the first DIR that holds it (e.g. results/study/weakness results/study/exo_kl results); the zero "
         "policy where none does; --condition picks the conditions (default the paper's five), --sweep "
         "runs the alpha-1 run at those strengths into the sweep folder of --output-dir",
     )
