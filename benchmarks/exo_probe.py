@@ -1,6 +1,8 @@
 """Does the paper's reward pay for assistance? A checkpoint of the exo stage rolled out with its human actor
-(deterministic) and the exo's command replaced by a constant plantarflexion torque, one program for all
-torques (the torque is an argument), against the exo actor's own command. Prints one JSON line per torque:
+(deterministic) and the exo's command replaced by a constant plantarflexion torque, against the exo
+actor's own command. `termination.policy_rollout` compiles once per torque (about a minute each on 2 CPU
+cores; the torque is an argument, so with a persistent compilation cache the later ones are cache hits).
+Prints one JSON line per torque:
 mean reward per control step over the steps still in the env's own episode, the episode return over the
 rollout, falls, and the env's measured exo torque.
 

@@ -103,7 +103,6 @@ def passive_policy(env: GaitEnv) -> Policy:
 POLICIES: dict[str, Callable[[GaitEnv], Policy]] = {"zero": zero_policy, "passive": passive_policy}
 
 
-# PPOConfig fields that only steer training: checkpoints differing in them share one compiled rollout.
 # The PPO settings a deterministic policy is built from (`ppo.make_policy`: networks, normalizer, observation
 # keys); every other one only shapes training, so checkpoints that differ there share a compiled rollout.
 _POLICY_SHAPING = ("network", "normalize_observations", "obs_clip", "policy_obs_key", "value_obs_key")
