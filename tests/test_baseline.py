@@ -286,9 +286,10 @@ def test_the_study_variants_start_stage_2_from_the_walking_baseline(variant, n_s
 
 
 # Stage 2, study.json's `weakness` (results/NOTES.md, 2026-12-24): 262 iterations of all nine members, then
-# `weakness25` took the alpha-0.25 members on alone to 434 (eighth period) and 688 (ninth, on an H100).
+# `weakness25` took the alpha-0.25 members on alone to 434 (eighth period), 688 (ninth, on an H100) and
+# 1009 (tenth, on an H100).
 STUDY_WEAKNESS = RESULTS / "study" / "weakness"
-STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 688}
+STAGE_2_STEPS = {0.75: 262, 0.5: 262, 0.25: 1009}
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
@@ -300,10 +301,10 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     assert [d.name for d in dirs] == [f"weakness_0.25_seed{s}" for s in range(3)]
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)  # a resume would accept it
-    assert train_batched._common_step(dirs) == 688
+    assert train_batched._common_step(dirs) == 1009
     # `weakness` (all nine) no longer resumes: its members share no step, and the error says which.
     dirs, members = _study_members("weakness", STUDY_WEAKNESS, str(WALKING))
-    with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 688"):
+    with pytest.raises(RunError, match="no checkpoint in common.*'weakness_0.25_seed0': 1009"):
         train_batched._common_step(dirs)
     assert sorted(d.name for d in STUDY_WEAKNESS.iterdir()) == sorted(d.name for d in dirs)
     walking = checkpoint.restore_networks(WALKING).params["human"]
@@ -321,12 +322,15 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
         assert np.abs(moved[d.name] - jax.tree.leaves(walking)[0]).max() > 1e-3
     assert len({float(np.asarray(v).sum()) for v in moved.values()}) == len(moved)
     # The curriculum reached its 0.6 rad floor at alpha 0.75; at 0.25 the episodes passed its 150-step
-    # threshold only after iteration 300, so by 688 the tolerance has come down from 1.2 rad to 0.62-0.65.
+    # threshold only after iteration 300 (at 688 the tolerance was 0.62-0.65), and it reached the floor
+    # at iterations 805 / 818 / 858.
     tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
-    assert all(tolerance[f"weakness_0.75_seed{s}"] == pytest.approx(0.6) for s in range(3))
-    assert all(0.61 < tolerance[f"weakness_0.25_seed{s}"] < 0.66 for s in range(3))
+    assert all(tolerance[f"weakness_{a}_seed{s}"] == pytest.approx(0.6) for s in range(3) for a in ("0.75", "0.25"))
     rows = checkpoint.read_progress(STUDY_WEAKNESS / "weakness_0.25_seed0")
     assert rows[299]["schedule/max_joint_error"] == pytest.approx(1.2)
+    floor = [next(r["iteration"] for r in checkpoint.read_progress(STUDY_WEAKNESS / f"weakness_0.25_seed{s}")
+                  if r["schedule/max_joint_error"] < 0.6 + 1e-6) for s in range(3)]
+    assert floor == [805, 818, 858]
 
 
 # The alpha-1 control, study.json's `control`: stage 2's protocol at full strength, three seeds from the
@@ -391,9 +395,14 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
 
 
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one
-# learning rate for both actors) and `exo_kl` (thirtieth; a KL-adapted rate per actor), each from the
-# alpha-0.5 members. `exo_kl` is the study's stage 3 (results/study/); `exo` stays beside it to compare.
-STUDY_STAGE_3 = {"exo": (RESULTS / "exo_one_rate", 198), "exo_kl": (RESULTS / "study" / "exo_kl", 252)}
+# learning rate for both actors), `exo_kl` (thirtieth; a KL-adapted rate per actor) and `exo_explore`
+# (thirty-first; `exo_kl` with the exo's initial std 0.37), each from the alpha-0.5 members. `exo_kl` is the
+# study's stage 3 (results/study/); the other two stay beside it to compare.
+STUDY_STAGE_3 = {
+    "exo": (RESULTS / "exo_one_rate", 198),
+    "exo_kl": (RESULTS / "study" / "exo_kl", 252),
+    "exo_explore": (RESULTS / "exo_explore", 319),
+}
 
 
 @pytest.mark.parametrize("variant", sorted(STUDY_STAGE_3))
@@ -414,7 +423,7 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
         stored = checkpoint.restore_networks(d)
         assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (step, step * 2048 * 16)
         assert stored.run_config.env.exo and stored.run_config.env.alpha_value == 0.5
-        assert stored.run_config.ppo.kl_per_agent == (variant == "exo_kl")
+        assert stored.run_config.ppo.kl_per_agent == (variant != "exo")
         source_dir = STUDY_WEAKNESS / f"weakness_0.50_seed{seed}"
         assert stored.run_config.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
         source = checkpoint.restore_networks(source_dir)
@@ -424,15 +433,19 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
         assert "exo" in stored.params and "exo" not in source.params
         # The curriculum went on from 0.7 rad at stage 2's pace to its 0.6 floor.
         assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)
-        # Little torque either way: the env's mean exo torque (N·m, of 100) in the last rows, against -4.1
+        # Little torque every way: the env's mean exo torque (N·m, of 100) in the last rows, against -4.1
         # for the fresh actor. With one rate it drifted (to -6.2 / -4.5 / -4.1); with its own rate the exo
-        # learned to give less (-3.3 / -3.6 / -3.4).
+        # learned to give less (-3.3 / -3.6 / -3.4); from the wider start (-7.3 to -7.7 over the first five
+        # iterations) it came back to as little (-3.9 / -3.1 / -4.1) and narrowed its std from 0.36 to 0.09-0.13.
         rows = checkpoint.read_progress(d)
         torque = [r["env/exo_torque"] for r in rows[-5:]]
         first = np.mean([r["env/exo_torque"] for r in rows[:5]])
         if variant == "exo":
             assert all(-7.0 < t < -3.5 for t in torque)
             assert np.mean(torque) < np.mean([r["env/exo_torque"] for r in rows[95:105]])
+        elif variant == "exo_explore":
+            assert first < -7.0 and all(-4.5 < t < -3.0 for t in torque) and np.mean(torque) > first + 3.0
+            assert rows[0]["action_std/exo"] > 0.34 and rows[-1]["action_std/exo"] < 0.13
         else:
             assert all(-4.0 < t < -3.0 for t in torque) and np.mean(torque) > first + 0.15
             # Its own rate: at the 1e-2 cap in the checkpoint, where the human's is at most 1.2e-4.

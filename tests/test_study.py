@@ -314,12 +314,13 @@ def test_the_committed_alpha_sweeps_show_each_policy_fitted_to_its_own_strength(
     # down with the strength it was trained at (0.8, 0.7, 0.5); 0.25 loses some envs even at its own.
     assert [lowest_without_falls(a) for a in (1.0, 0.75, 0.5)] == pytest.approx([0.8, 0.7, 0.5])
     assert 0 < falls[0.25][0.25] < 8
-    # At iteration 688 the 0.25 policy loses fewest (1 of 8) from 0.50 down to its own 0.25 (at 434: from
-    # 0.40; at 262: at 0.45 alone), 5 at 0.55 and every env from 1.0 down to 0.60.
-    assert min(falls[0.25].values()) == 1
-    assert all(falls[0.25][a] == 1 for a in (0.5, 0.45, 0.4, 0.35, 0.3, 0.25)) and falls[0.25][0.55] == 5
-    assert all(falls[0.25][a] == 8 for a in falls[0.25] if a >= 0.6 - 1e-9)
+    # At iteration 1009 the 0.25 policy keeps every env up from 0.50 down to 0.30 and loses 1 at its own
+    # 0.25, 2 at 0.55, 6 at 0.60 and all from 0.65 up (at 688: 1 from 0.50 down, 5 at 0.55, all from 0.60
+    # up; at 434: 1 from 0.40 down; at 262: none at 0.45 alone).
+    assert all(falls[0.25][a] == 0 for a in (0.5, 0.45, 0.4, 0.35, 0.3)) and falls[0.25][0.25] == 1
+    assert (falls[0.25][0.55], falls[0.25][0.6]) == (2, 6)
+    assert all(falls[0.25][a] == 8 for a in falls[0.25] if a >= 0.65 - 1e-9)
     # Fitted, not merely more robust: the policies trained at 0.5 and 0.25 fall at full strength.
     assert falls[0.5][1.0] >= 4 and falls[0.25][1.0] == 8 and falls[1.0][1.0] == 0
-    # Every policy falls in all 8 envs at 0.2 (at 434 the 0.25 policy kept 4 up there).
-    assert [falls[a][0.2] for a in (1.0, 0.75, 0.5, 0.25)] == [8, 8, 8, 8]
+    # At 0.2 every policy falls in all 8 envs but 0.25's, which keeps 1 up (at 434 it kept 4).
+    assert [falls[a][0.2] for a in (1.0, 0.75, 0.5, 0.25)] == [8, 8, 8, 7]
