@@ -325,7 +325,8 @@ def test_the_committed_stage_2_members_restore_and_study_json_resumes_them():
     # threshold only after iteration 300 (at 688 the tolerance was 0.62-0.65), and it reached the floor
     # at iterations 805 / 818 / 858.
     tolerance = {d.name: checkpoint.restore_networks(d).metadata["schedule"]["max_joint_error"] for d in dirs}
-    assert all(tolerance[f"weakness_{a}_seed{s}"] == pytest.approx(0.6) for s in range(3) for a in ("0.75", "0.25"))
+    assert all(tolerance[f"weakness_{a}_seed{s}"] == pytest.approx(0.6) for s in range(3)
+               for a in ("0.75", "0.25"))
     rows = checkpoint.read_progress(STUDY_WEAKNESS / "weakness_0.25_seed0")
     assert rows[299]["schedule/max_joint_error"] == pytest.approx(1.2)
     floor = [next(r["iteration"] for r in checkpoint.read_progress(STUDY_WEAKNESS / f"weakness_0.25_seed{s}")
@@ -435,8 +436,8 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
         assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)
         # Little torque every way: the env's mean exo torque (N·m, of 100) in the last rows, against -4.1
         # for the fresh actor. With one rate it drifted (to -6.2 / -4.5 / -4.1); with its own rate the exo
-        # learned to give less (-3.3 / -3.6 / -3.4); from the wider start (-7.3 to -7.7 over the first five
-        # iterations) it came back to as little (-3.9 / -3.1 / -4.1) and narrowed its std from 0.36 to 0.09-0.13.
+        # learned to give less (-3.3 / -3.6 / -3.4); from the wider start (-7.3 to -7.7 over the first
+        # five iterations) it came back to as little (-3.9 / -3.1 / -4.1), its std from 0.36 to 0.09-0.13.
         rows = checkpoint.read_progress(d)
         torque = [r["env/exo_torque"] for r in rows[-5:]]
         first = np.mean([r["env/exo_torque"] for r in rows[:5]])
