@@ -1,12 +1,14 @@
 """Does the paper's reward pay for assistance? A checkpoint of the exo stage rolled out with its human actor
-(deterministic) and the exo's command replaced by a constant plantarflexion torque, against the exo
-actor's own command. `termination.policy_rollout` compiles once per torque (about a minute each on 2 CPU
-cores; the torque is an argument, so with a persistent compilation cache the later ones are cache hits).
-Prints one JSON line per torque:
+(deterministic) and the exo's command replaced by a fixed plantarflexion torque, against the exo
+actor's own command: constant, or (`--profile pushoff`) a raised-cosine burst over late stance whose
+peak is the given torque (`pushoff_torque`). `termination.policy_rollout` compiles once per torque
+(about a minute each on 2 CPU cores). Prints one JSON line per torque:
 mean reward per control step over the steps still in the env's own episode, the episode return over the
 rollout, falls, and the env's measured exo torque.
 
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --torques 0,-10,-20,-30
+    python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --profile pushoff \
+        --torques=-10,-20,-40
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import numpy as np
 
 from benchmarks import termination
 
+PROFILES = ("constant", "pushoff")
+
 
 def parse_torques(text: str) -> list[float]:
     try:
@@ -32,9 +36,34 @@ def parse_torques(text: str) -> list[float]:
     return values
 
 
+# Push-off: phase 0 is right heel strike (reference.py); the normative right foot-off is at 59 +- 2 % of
+# the cycle (Schwartz et al. 2008, Free bin: ../shared/data/normative/README.md) and the ankle's
+# plantarflexion moment and power peak in the late stance before it. The burst spans 35-65 %.
+PUSHOFF_CENTER = 0.5
+PUSHOFF_HALF_WIDTH = 0.15
+
+
+def pushoff_torque(phase, peak, center: float = PUSHOFF_CENTER, half_width: float = PUSHOFF_HALF_WIDTH,
+                   xp=np):
+    """`peak` x a raised cosine of the gait phase: `peak` at `center`, 0 from `center` +- `half_width` on
+    (phases wrap at 1). `xp`: numpy or jax.numpy."""
+    d = (phase - center + 0.5) % 1.0 - 0.5
+    return peak * xp.where(xp.abs(d) < half_width, 0.5 * (1.0 + xp.cos(xp.pi * d / half_width)), 0.0)
+
+
+def phase_of(state_obs):
+    """The gait phase in [0, 1) from the observation's cos, sin of 2 pi phase (`obs["state"][63:65]`)."""
+    import jax.numpy as jnp
+
+    return (jnp.arctan2(state_obs[..., 64], state_obs[..., 63]) / (2 * jnp.pi)) % 1.0
+
+
 def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed: int = 0,
-          impl: str = "jax", compiler_options=None) -> list[dict]:
-    """One row per torque (None: the exo actor's own command)."""
+          impl: str = "jax", compiler_options=None, profile: str = "constant") -> list[dict]:
+    """One row per torque (None: the exo actor's own command); `profile` "constant" holds it, "pushoff"
+    makes it the peak of `pushoff_torque`."""
+    if profile not in PROFILES:
+        raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
 
     from mjx_gait import checkpoint, ppo
@@ -50,23 +79,27 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
     schedule = net.metadata.get("schedule") or {}
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
-    # params = (network params, exo action or NaN for the actor's own); ctrl = (action - 1) / 2 of 100 N·m.
+    # params = (network params, torque N·m or NaN for the actor's own); ctrl = (action - 1) / 2 of 100 N·m.
     def fixed(params, normalizer, obs, key=None, deterministic=True):
         action = policy(params[0], normalizer, obs, key, deterministic)
-        return jnp.where(jnp.isnan(params[1]), action, action.at[..., exo_index].set(params[1]))
+        torque = params[1]
+        if profile == "pushoff":
+            torque = pushoff_torque(phase_of(obs["state"]), torque, xp=jnp)
+        exo = 1.0 + 2.0 * torque / 100.0
+        return jnp.where(jnp.isnan(params[1]), action, action.at[..., exo_index].set(exo))
 
     def record(state):
         return state.reward, state.metrics["exo_torque"], state.metrics["fell"]
 
     rows = []
     for torque in torques:
-        action = np.nan if torque is None else 1.0 + 2.0 * torque / 100.0
         (reward, exo, fell), alive = termination.policy_rollout(
-            env, fixed, (net.params, jnp.float32(action)), net.normalizer, n_envs, n_steps, seed, False,
-            record, schedule, compiler_options)
+            env, fixed, (net.params, jnp.float32(np.nan if torque is None else torque)), net.normalizer,
+            n_envs, n_steps, seed, False, record, schedule, compiler_options)
         steps = alive.sum()
         rows.append({
-            "checkpoint": str(checkpoint_path), "torque": torque, "n_envs": n_envs, "seconds": seconds,
+            "checkpoint": str(checkpoint_path), "profile": "own" if torque is None else profile,
+            "torque": torque, "n_envs": n_envs, "seconds": seconds,
             "reward_per_step": float((reward * alive).sum() / steps),
             "return": float((reward * alive).sum(axis=0).mean()),
             "falls": int((fell * alive).sum()), "ended": int((~alive[-1]).sum()),
@@ -79,7 +112,9 @@ def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.exo_probe",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--checkpoint", required=True, help="an exo stage's run directory")
-    parser.add_argument("--torques", default="0,-10,-20,-30", help="constant exo torques, N·m (0 to -100)")
+    parser.add_argument("--torques", default="0,-10,-20,-30",
+                        help="exo torques, N·m (0 to -100): held, or the push-off burst's peak")
+    parser.add_argument("--profile", choices=PROFILES, default="constant")
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--seed", type=int, default=0)
@@ -88,7 +123,7 @@ def main(argv=None) -> list[dict]:
     if args.n_envs < 1 or args.seconds <= 0:
         parser.error(f"--n-envs {args.n_envs} and --seconds {args.seconds}: both must be positive")
     rows = probe(args.checkpoint, [None, *parse_torques(args.torques)], args.n_envs, args.seconds, args.seed,
-                 args.impl)
+                 args.impl, profile=args.profile)
     for row in rows:
         print(json.dumps(row))
     sys.stdout.flush()

@@ -1,7 +1,8 @@
 """The imitation reward of Yuan, Androwis & Zhou (paper eqs. 3-4), as small pure functions.
 
 Each `compute_*` returns one unweighted term already multiplied by the control time step, as in
-eq. 4; `RewardConfig` holds the weights of eq. 3 and the per-joint weights w_i.
+eq. 4; `RewardConfig` holds the weights of eq. 3 and the per-joint weights w_i. One term beyond the
+paper, off by default: `effort`, MyoAssist's muscle-activation penalty.
 """
 
 from __future__ import annotations
@@ -38,9 +39,13 @@ class RewardConfig:
     qvel_scale: float = 8.0  # eq. 4b
     ee_scale: float = 5.0  # eq. 4c
     delta_a_scale: float = 4.0  # eq. 4d
+    effort: float = 0.0
+    """Not in the paper's eq. 3: the weight of -dt * mean_j a_j^2 over the muscles, the squared-activation
+    penalty of MyoAssist's own reward (its `muscle_activation_penalty`, 0.1 in its configs), which gives an
+    exo a reason to take load off the muscles. 0 (the default) leaves eq. 3 as it is, term and all."""
 
     def __post_init__(self):
-        for name in ("qpos", "qvel", "ee", "delta_a"):
+        for name in ("qpos", "qvel", "ee", "delta_a", "effort"):
             if getattr(self, name) < 0:
                 raise ValueError(f"reward weight {name} must be >= 0, got {getattr(self, name)!r}")
         for name, terms in (("qpos_joint_weights", QPOS_TERMS), ("qvel_joint_weights", QVEL_TERMS)):
@@ -52,7 +57,9 @@ class RewardConfig:
 
     @property
     def weights(self) -> dict[str, float]:
-        return {"qpos": self.qpos, "qvel": self.qvel, "ee": self.ee, "delta_a": self.delta_a}
+        """Eq. 3's weights by term, `effort` among them only where it is on."""
+        out = {"qpos": self.qpos, "qvel": self.qvel, "ee": self.ee, "delta_a": self.delta_a}
+        return {**out, "effort": self.effort} if self.effort > 0 else out
 
 
 def _normalized(w) -> jnp.ndarray:
@@ -80,14 +87,22 @@ def compute_delta_a_reward(act, prev_act, dt, scale=4.0):
     return dt * jnp.mean(jnp.exp(-scale * jnp.square(act - prev_act)))
 
 
+def compute_effort_reward(act, dt):
+    """r_effort = -dt * mean_j a_j^2 over muscles (MyoAssist's penalty; not in the paper)."""
+    return -dt * jnp.mean(jnp.square(act))
+
+
 def compute_reward_terms(config: RewardConfig, *, q, q_ref, qd, qd_ref, rho, p, p_ref, act, prev_act, dt):
-    """All unweighted terms of eq. 4 as a dict."""
-    return {
+    """All unweighted terms of eq. 4 as a dict (and `effort` where its weight is on)."""
+    terms = {
         "qpos": compute_qpos_reward(q, q_ref, config.qpos_joint_weights, dt, config.qpos_scale),
         "qvel": compute_qvel_reward(qd, qd_ref, rho, config.qvel_joint_weights, dt, config.qvel_scale),
         "ee": compute_ee_reward(p, p_ref, dt, config.ee_scale),
         "delta_a": compute_delta_a_reward(act, prev_act, dt, config.delta_a_scale),
     }
+    if config.effort > 0:
+        terms["effort"] = compute_effort_reward(act, dt)
+    return terms
 
 
 def combine(config: RewardConfig, terms: dict) -> jnp.ndarray:

@@ -361,7 +361,7 @@ def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-@pytest.mark.parametrize("variant", ["exo", "exo_kl", "exo_explore"])
+@pytest.mark.parametrize("variant", ["exo", "exo_kl", "exo_explore", "exo_effort"])
 def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(variant):
     """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
     (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
@@ -390,9 +390,34 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
         assert "exo" not in params  # newly initialized by the run
     # The fresh exo actor: the walk preset's, about -4 N·m on average (tests/test_ppo.py derives it).
     net = members[0].ppo.network
-    std = -1.0 if variant == "exo_explore" else -2.0
+    std = -1.0 if variant in ("exo_explore", "exo_effort") else -2.0
     assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": std}
     assert net.log_std_init == -1.0  # the human's, as in every other stage
+
+
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_the_effort_pair_differs_in_the_exo_alone():
+    """study.json's `exo_effort` (`exo_explore` under the reward plus MyoAssist's activation penalty) and its
+    control `effort50` (the same from the same alpha-0.5 members, no exo): one comparison of the exo under a
+    reward that pays for taking load off the muscles, the human re-fitting to that reward in both."""
+    from mjx_gait import train
+    from mjx_gait.env import GaitEnv
+
+    init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
+    (_, with_exo), (dirs, without) = (_study_members(v, "unused", init, impl="jax", resume=False)
+                                      for v in ("exo_effort", "effort50"))
+    assert [d.name for d in dirs] == [f"weakness_0.50_seed{s}" for s in range(3)]
+    for seed, (a, b) in enumerate(zip(with_exo, without, strict=True)):
+        assert a.env.reward.effort == b.env.reward.effort == 0.1
+        assert a.env.exo and not b.env.exo and b.env.alpha_value == 0.5
+        assert dataclasses.replace(a.env, exo=False) == b.env
+        assert a.init_checkpoint == b.init_checkpoint
+        assert b.init_checkpoint.endswith(f"weakness_0.50_seed{seed}/checkpoints/262")
+        assert dataclasses.replace(a.ppo, kl_per_agent=False, network=b.ppo.network) == b.ppo
+        # The control continues every network of its source, the human's included.
+        params, _ = train._transfer(b, GaitEnv(b.env), lambda message: None)
+        source = checkpoint.restore_networks(STUDY_WEAKNESS / f"weakness_0.50_seed{seed}")
+        jax.tree.map(np.testing.assert_array_equal, params["human"], source.params["human"])
 
 
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one

@@ -104,6 +104,25 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         assert float(out.metrics["lag_off"]) == ended  # the lag's share of off_reference
 
 
+def test_the_effort_term_charges_the_muscles_activations_and_joins_the_reward(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    a = jnp.full(27, 0.2).at[26].set(-1.0)  # the exo at full torque: not a muscle, so no effort
+    s1 = step(reset(jax.random.PRNGKey(5)), a)
+    s1 = s1.replace(pipeline_state=s1.pipeline_state.replace(act=jnp.linspace(0.0, 0.5, 26)))
+    assert s1.pipeline_state.act.shape == (26,) and "reward/effort" not in s1.metrics  # off by default
+    priced = copy.copy(exo_env)
+    priced.config = dataclasses.replace(exo_env.config, reward=dataclasses.replace(exo_env.config.reward,
+                                                                                   effort=0.1))
+    plain = exo_env._finish(s1, s1.pipeline_state, a, jnp.array(False))
+    out = priced._finish(s1, s1.pipeline_state, a, jnp.array(False))
+    dt = exo_env.config.ctrl_dt
+    expect = -dt * float(np.mean(np.square(np.linspace(0.0, 0.5, 26))))
+    assert float(out.metrics["reward/effort"]) == pytest.approx(expect, rel=1e-5)
+    assert float(out.reward) == pytest.approx(float(plain.reward) + 0.1 * expect, abs=1e-7)
+    for key in ("qpos", "qvel", "ee", "delta_a"):
+        assert float(out.metrics[f"reward/{key}"]) == float(plain.metrics[f"reward/{key}"])
+
+
 def test_termination_critic_sees_the_lag_the_rule_error_and_the_tolerance(exo_env, exo_env_fns):
     reset, step = exo_env_fns
     s0 = reset(jax.random.PRNGKey(4))

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from benchmarks import exo_probe
@@ -21,3 +23,27 @@ def test_torques_parse_and_bad_ones_are_named():
 def test_a_run_without_an_exo_is_refused_by_name():
     with pytest.raises(SystemExit, match="its env has no exo"):
         exo_probe.probe(RESULTS / "baseline", [0.0])
+
+
+def test_the_pushoff_burst_peaks_at_half_the_cycle_and_is_zero_outside_35_to_65_percent():
+    phase = np.array([0.5, 0.35, 0.65, 0.425, 0.575, 0.2, 0.9, 0.0, 0.999])
+    np.testing.assert_allclose(exo_probe.pushoff_torque(phase, -20.0),
+                               [-20.0, 0.0, 0.0, -10.0, -10.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    # A burst across heel strike wraps: centered at 0.95, phase 0.02 is 0.07 past it.
+    wrapped = exo_probe.pushoff_torque(np.array([0.02, 0.88]), -1.0, center=0.95, half_width=0.1)
+    np.testing.assert_allclose(wrapped, -0.5 * (1 + np.cos(np.pi * 0.7)) * np.ones(2), atol=1e-12)
+    # The same numbers under jax.numpy, as the rollout computes them.
+    np.testing.assert_allclose(exo_probe.pushoff_torque(jnp.asarray(phase), -20.0, xp=jnp),
+                               exo_probe.pushoff_torque(phase, -20.0), atol=1e-5)
+
+
+def test_the_phase_is_read_back_from_the_observations_cos_and_sin():
+    phase = np.array([0.0, 0.1, 0.5, 0.75, 0.999])
+    obs = np.zeros((len(phase), 65), np.float32)
+    obs[:, 63], obs[:, 64] = np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)
+    np.testing.assert_allclose(np.asarray(exo_probe.phase_of(jnp.asarray(obs))), phase, atol=1e-5)
+
+
+def test_an_unknown_profile_is_named():
+    with pytest.raises(SystemExit, match="--profile 'ramp': choose one of constant, pushoff"):
+        exo_probe.probe(RESULTS / "baseline", [0.0], profile="ramp")

@@ -51,3 +51,17 @@ def test_combine_and_validation():
         R.RewardConfig(qvel=-1.0)
     with pytest.raises(ValueError, match="qpos_joint_weights"):
         R.RewardConfig(qpos_joint_weights=(1.0, 2.0))
+
+
+def test_effort_term_by_hand_and_off_by_default():
+    a = jnp.array([0.5, 0.0, 1.0, 0.1])
+    expect = -DT * (0.25 + 0.0 + 1.0 + 0.01) / 4
+    assert float(R.compute_effort_reward(a, DT)) == pytest.approx(expect, rel=1e-6)
+    # Off: eq. 3's four terms, nothing else computed or weighted.
+    assert list(R.RewardConfig().weights) == ["qpos", "qvel", "ee", "delta_a"]
+    on = R.RewardConfig(effort=0.1)
+    assert on.weights["effort"] == 0.1
+    terms = {"qpos": 1.0, "qvel": 10.0, "ee": 100.0, "delta_a": 1000.0, "effort": -2.0}
+    assert R.combine(on, terms) == pytest.approx(0.5 + 1.0 + 30.0 + 100.0 - 0.2)
+    with pytest.raises(ValueError, match="effort must be >= 0, got -0.1"):
+        R.RewardConfig(effort=-0.1)
