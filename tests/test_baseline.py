@@ -396,19 +396,22 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-def test_the_effort_pair_differs_in_the_exo_alone():
-    """study.json's `exo_effort` (`exo_explore` under the reward plus MyoAssist's activation penalty) and its
-    control `effort50` (the same from the same alpha-0.5 members, no exo): one comparison of the exo under a
-    reward that pays for taking load off the muscles, the human re-fitting to that reward in both."""
+@pytest.mark.parametrize("variant,twin,effort", [("exo_explore", "noexo50", 0.0),
+                                                 ("exo_effort", "effort50", 0.1)])
+def test_each_stage_3_variant_has_a_twin_without_the_exo(variant, twin, effort):
+    """study.json's `noexo50` trains the alpha-0.5 members on as `exo_explore` does, without the exo, so that
+    the exo's rows compare with as much more training at 0.5 (until now they compared with none).
+    `exo_effort` (`exo_explore` under the reward plus MyoAssist's activation penalty) and `effort50` are the
+    same pair under a reward that pays for taking load off the muscles."""
     from mjx_gait import train
     from mjx_gait.env import GaitEnv
 
     init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
     (_, with_exo), (dirs, without) = (_study_members(v, "unused", init, impl="jax", resume=False)
-                                      for v in ("exo_effort", "effort50"))
+                                      for v in (variant, twin))
     assert [d.name for d in dirs] == [f"weakness_0.50_seed{s}" for s in range(3)]
     for seed, (a, b) in enumerate(zip(with_exo, without, strict=True)):
-        assert a.env.reward.effort == b.env.reward.effort == 0.1
+        assert a.env.reward.effort == b.env.reward.effort == effort
         assert a.env.exo and not b.env.exo and b.env.alpha_value == 0.5
         assert dataclasses.replace(a.env, exo=False) == b.env
         assert a.init_checkpoint == b.init_checkpoint
