@@ -175,8 +175,8 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
 
 
-# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 688, 0.5 + exo from
-# `exo_kl` at 252 (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-24, thirtieth session).
+# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 1009, 0.5 + exo from
+# `exo_kl` at 252 (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-25, thirty-first session).
 STUDY_EVAL = RESULTS / "study" / "eval_cpu"
 
 
@@ -193,12 +193,12 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
     assert all(len(runs) == 3 for runs in seeds.values())
     assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
     assert pooled[Condition(1.0)]["source"] == "results/study/control/weakness_1.00_seed0"
-    # Every condition but 0.25 walks the 20 s (the exo's seed 1 loses 1 of 32, 3 %); at 0.25 2, 3 and 4 of
-    # 32 envs fall (9 % in all), within about 2 s of the reset: the issue's "every condition walks"
-    # (<= 5 %) does not hold yet at 0.25.
+    # Every condition but 0.25 walks the 20 s (the exo's seed 1 loses 1 of 32, 3 %); at 0.25 1, 3 and 3 of
+    # 32 envs fall (7 % in all; at 688 2 / 3 / 4), within about 2 s of the reset: the issue's "every
+    # condition walks" (<= 5 %) does not hold yet at 0.25.
     falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
     assert falls == {"alpha=1.00": [0, 0, 0], "alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0],
-                     "alpha=0.25": [2, 3, 4], "alpha=0.50+exo": [0, 1, 0]}
+                     "alpha=0.25": [1, 3, 3], "alpha=0.50+exo": [0, 1, 0]}
     assert all(s["fall_time_mean"] < 2.5 for s in seeds["alpha=0.25"])
     # The exo actor with its own rate learned to give less torque than it started with: the deterministic
     # actor's -1.7 to -2.6 N·m over the gait cycle on average (of 100), at most -11 N·m, so the exo rows
@@ -211,9 +211,9 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
     assert checked == {
-        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.4 %
-        "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.987
-        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.92 m/s
+        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.1 %
+        "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.985
+        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 1.15 m/s
         # left share 0.59, 0.55, 0.51, 0.56
         "peak force shifts to the left leg with weakness (left share of L + R)": False,
         "the exo at alpha 0.5 lowers |ankle ROM SI|": True,  # 7.8 -> 5.4 %
@@ -226,6 +226,33 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         row = next(line for line in table.splitlines() if f"| {claim} |" in line)
         ours = row.split(f"| {claim} |", 1)[1].split("|")[0].strip()  # the cell after the claim
         assert ours == words[holds], row
+
+
+EXPLORE_EVAL = RESULTS / "exo_explore" / "eval_cpu"
+
+
+@pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and STUDY_EVAL.is_dir()), reason="no committed evaluations")
+def test_exo_explore_meets_both_exo_directions_while_giving_almost_no_torque():
+    """`evaluate --study results/exo_explore --condition trained` (32 envs x 20 s, CPU), against the
+    study's unassisted alpha 0.5 (results/NOTES.md, 2026-12-25): the exo directions hold, but its actor
+    gives -0.9 to -2.6 N·m on average, so the rows differ mostly by 319 more iterations at alpha 0.5, which
+    study.json's `noexo50` is there to measure."""
+    import json
+
+    def seed_means(folder, label):
+        runs = json.loads((folder / "seeds.json").read_text())[label]
+        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
+        return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+
+    runs, explore = seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    _, half = seed_means(STUDY_EVAL, "alpha=0.50")
+    assert [r["source"] for r in runs] == [f"results/exo_explore/exo_0.50_seed{s}" for s in range(3)]
+    assert [r["n_fallen"] for r in runs] == [0, 0, 0]
+    assert explore["abs_ankle_si"] == pytest.approx(2.37, abs=0.01) and half["abs_ankle_si"] > 7.8
+    assert 0.0 < explore["ankle_r"] - half["ankle_r"] < 3e-3  # 0.984 -> 0.985
+    torque = [np.asarray(r["exo_torque_mean"], float) for r in runs]
+    np.testing.assert_allclose([x.mean() for x in torque], [-2.61, -0.91, -1.73], atol=0.01)
+    np.testing.assert_allclose([x.min() for x in torque], [-8.93, -3.88, -16.05], atol=0.01)
 
 
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
