@@ -228,7 +228,7 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         assert ours == words[holds], row
 
 
-EXPLORE_EVAL = RESULTS / "exo_explore" / "eval_cpu"
+EXPLORE_EVAL = RESULTS / "exo_explore_eval_cpu"
 
 
 @pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and STUDY_EVAL.is_dir()), reason="no committed evaluations")
