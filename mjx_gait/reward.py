@@ -41,8 +41,8 @@ class RewardConfig:
     delta_a_scale: float = 4.0  # eq. 4d
     effort: float = 0.0
     """Not in the paper's eq. 3: the weight of -dt * mean_j a_j^2 over the muscles, the squared-activation
-    penalty of MyoAssist's own reward (its `muscle_activation_penalty`, 0.1 in its configs), which gives an
-    exo a reason to take load off the muscles. 0 (the default) leaves eq. 3 as it is, term and all."""
+    penalty of MyoAssist's own reward (its `muscle_activation_penalty`, 0.1 in its documented example),
+    which gives an exo a reason to take load off the muscles. 0 (the default) leaves eq. 3 as it is."""
 
     def __post_init__(self):
         for name in ("qpos", "qvel", "ee", "delta_a", "effort"):
