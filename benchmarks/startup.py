@@ -68,7 +68,7 @@ def run(checkpoint_path, n_envs: int, seconds: float, seed: int = 0, impl: str =
         False, record, net.metadata.get("schedule") or {})
     # The phase after the first control step, less that step (the reference period at the target speed).
     period = float(env._period / env._rho)
-    out = summarize(phase[0] - config.ctrl_dt / period, fell > 0.5, alive, config.ctrl_dt)
+    out = summarize((phase[0] - config.ctrl_dt / period) % 1.0, fell > 0.5, alive, config.ctrl_dt)
     return {"checkpoint": str(checkpoint_path), "seconds": seconds, "seed": seed, **out}
 
 
