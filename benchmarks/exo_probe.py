@@ -14,7 +14,6 @@ rollout, falls, and the env's measured exo torque.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 
@@ -66,17 +65,10 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
 
-    from mjx_gait import checkpoint, ppo
-    from mjx_gait import env as env_lib
-
-    net = checkpoint.restore_networks(checkpoint_path)
-    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
+    net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl)
     if not config.exo:
         raise SystemExit(f"--checkpoint {checkpoint_path}: its env has no exo (an exo stage's run is needed)")
-    env = env_lib.GaitEnv(config)
     exo_index = int(env.agent_actions["exo"][0])
-    policy = ppo.make_policy(env, net.run_config.ppo)
-    schedule = net.metadata.get("schedule") or {}
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
     # params = (network params, torque N·m or NaN for the actor's own); ctrl = (action - 1) / 2 of 100 N·m.

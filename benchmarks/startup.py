@@ -14,7 +14,6 @@ its start phase, when it fell and when its own rules had ended it.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -52,20 +51,14 @@ def summarize(start_phase, fell, alive, ctrl_dt: float) -> dict:
 def run(checkpoint_path, n_envs: int, seconds: float, seed: int = 0, impl: str = "jax") -> dict:
     import jax
 
-    from mjx_gait import checkpoint, ppo
-    from mjx_gait import env as env_lib
-
-    net = checkpoint.restore_networks(checkpoint_path)
-    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
-    env = env_lib.GaitEnv(config)
+    net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl)
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
     def record(state):
         return state.metrics["fell"], jax.vmap(env.phase)(state.pipeline_state)
 
-    (fell, phase), alive = termination.policy_rollout(
-        env, ppo.make_policy(env, net.run_config.ppo), net.params, net.normalizer, n_envs, n_steps, seed,
-        False, record, net.metadata.get("schedule") or {})
+    (fell, phase), alive = termination.policy_rollout(env, policy, net.params, net.normalizer, n_envs,
+                                                      n_steps, seed, False, record, schedule)
     # The phase after the first control step, less that step (the reference period at the target speed).
     period = float(env._period / env._rho)
     out = summarize((phase[0] - config.ctrl_dt / period) % 1.0, fell > 0.5, alive, config.ctrl_dt)

@@ -91,6 +91,18 @@ def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, s
     return jax.tree.map(np.asarray, recorded), np.asarray(alive) > 0.5
 
 
+def checkpoint_policy(checkpoint_path, impl: str = "jax"):
+    """What a checkpoint's rollouts start from: (restored networks, its env config at `impl`, the env,
+    `ppo.make_policy`'s policy, the curriculum schedule where training left it)."""
+    from mjx_gait import checkpoint, ppo
+    from mjx_gait import env as env_lib
+
+    net = checkpoint.restore_networks(checkpoint_path)
+    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
+    env = env_lib.GaitEnv(config)
+    return net, config, env, ppo.make_policy(env, net.run_config.ppo), net.metadata.get("schedule") or {}
+
+
 def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed: int = 0,
                    impl: str = "jax", stochastic: bool = False, compiler_options=None) -> dict:
     """The checkpoint's rollout, deterministic or (`stochastic`) with the actors' own action noise, as in
@@ -99,15 +111,8 @@ def rollout_errors(checkpoint_path, n_envs: int = 8, seconds: float = 10.0, seed
     import jax
     import jax.numpy as jnp
 
-    from mjx_gait import checkpoint, ppo
-    from mjx_gait import env as env_lib
-
-    net = checkpoint.restore_networks(checkpoint_path)
-    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
-    env = env_lib.GaitEnv(config)
-    policy = ppo.make_policy(env, net.run_config.ppo)
+    net, config, env, policy, schedule = checkpoint_policy(checkpoint_path, impl)
     n_steps = max(1, round(seconds / config.ctrl_dt))
-    schedule = net.metadata.get("schedule") or {}
     if schedule.get("max_joint_error") is not None:
         # Only the reported own rule: the env reads its tolerance from the state's info (set below).
         config = dataclasses.replace(config, max_joint_error=float(schedule["max_joint_error"]))
