@@ -25,10 +25,11 @@ from benchmarks import termination
 BINS = 8
 
 
-def summarize(start_phase, fell, alive, ctrl_dt: float) -> dict:
+def summarize(start_phase, fell, alive, ctrl_dt: float, lag_off=None) -> dict:
     """From [B] start phases, [T, B] fell flags and [T, B] own-episode masks: falls per eighth of the start
     phase (and envs per eighth), and for each env that fell its start phase, the time of its first fall and
-    the time its own episode ended (the whole rollout where it had not)."""
+    the time its own episode ended (the whole rollout where it had not). With [T, B] `lag_off` flags (the
+    env's metric), each faller also says which rule ended its own episode: "lag", "joint" or "fall"."""
     start_phase, fell, alive = np.asarray(start_phase, float), np.asarray(fell, bool), np.asarray(alive, bool)
     if fell.shape != alive.shape or fell.ndim != 2 or start_phase.shape != fell.shape[1:]:
         raise ValueError(f"need start_phase [B], fell and alive [T, B]; got {start_phase.shape}, "
@@ -36,15 +37,27 @@ def summarize(start_phase, fell, alive, ctrl_dt: float) -> dict:
     fallen = fell.any(0)
     bins = np.minimum((start_phase % 1.0 * BINS).astype(int), BINS - 1)
     own_end = alive.sum(0)
+
+    def rule(b):
+        if own_end[b] == fell.shape[0]:
+            return None
+        last = own_end[b] - 1
+        return "fall" if fell[last, b] else "lag" if lag_off[last, b] else "joint"
+
+    fallers = [{"start_phase": round(float(start_phase[b]), 4),
+                "fell_s": round(float((fell[:, b].argmax() + 1) * ctrl_dt), 3),
+                "own_episode_ended_s": round(float(own_end[b] * ctrl_dt), 3)}
+               for b in np.flatnonzero(fallen)]
+    if lag_off is not None:
+        lag_off = np.asarray(lag_off, bool)
+        for f, b in zip(fallers, np.flatnonzero(fallen)):
+            f["ended_by"] = rule(b)
     return {
         "envs": int(fell.shape[1]), "falls": int(fallen.sum()),
         "falls_by_start_eighth": [int((fallen & (bins == b)).sum()) for b in range(BINS)],
         "envs_by_start_eighth": [int((bins == b).sum()) for b in range(BINS)],
         "ended_by_own_rules_without_falling": int(((own_end < fell.shape[0]) & ~fallen).sum()),
-        "fallers": [{"start_phase": round(float(start_phase[b]), 4),
-                     "fell_s": round(float((fell[:, b].argmax() + 1) * ctrl_dt), 3),
-                     "own_episode_ended_s": round(float(own_end[b] * ctrl_dt), 3)}
-                    for b in np.flatnonzero(fallen)],
+        "fallers": fallers,
     }
 
 
@@ -55,13 +68,14 @@ def run(checkpoint_path, n_envs: int, seconds: float, seed: int = 0, impl: str =
     n_steps = max(1, round(seconds / config.ctrl_dt))
 
     def record(state):
-        return state.metrics["fell"], jax.vmap(env.phase)(state.pipeline_state)
+        return state.metrics["fell"], state.metrics["lag_off"], jax.vmap(env.phase)(state.pipeline_state)
 
-    (fell, phase), alive = termination.policy_rollout(env, policy, net.params, net.normalizer, n_envs,
+    (fell, lag_off, phase), alive = termination.policy_rollout(env, policy, net.params, net.normalizer, n_envs,
                                                       n_steps, seed, False, record, schedule)
     # The phase after the first control step, less that step (the reference period at the target speed).
     period = float(env._period / env._rho)
-    out = summarize((phase[0] - config.ctrl_dt / period) % 1.0, fell > 0.5, alive, config.ctrl_dt)
+    out = summarize((phase[0] - config.ctrl_dt / period) % 1.0, fell > 0.5, alive, config.ctrl_dt,
+                    lag_off > 0.5)
     return {"checkpoint": str(checkpoint_path), "seconds": seconds, "seed": seed, **out}
 
 

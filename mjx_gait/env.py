@@ -103,6 +103,11 @@ class EnvConfig:
     """Termination when the pelvis is more than this (m) behind or ahead of a point that leaves the
     episode's start at `target_speed` along x. None (the paper's rules) lets a policy stand still or
     turn away and still collect most of eq. 3's reward; 0.5 m ends a standing episode after 0.4 s."""
+    termination_grace: float = 0.0
+    """Seconds after a reset during which only a fall ends an episode: the joint-error and lag rules wait.
+    A reset starts on the reference with activations at 0, and a policy may need a moment to catch up;
+    ended by those rules there, such episodes never teach it to (the 0.25 policies' falls in evaluation,
+    `benchmarks.startup`). 0 (off) is the paper's rule."""
     termination: str = "rms"
     """How `max_joint_error` reads the 10 leg-joint errors: "rms" (their RMS) or "any" (the largest
     one, as MyoAssist's walking env ends an episode when any tracked joint is off by more than 0.6)."""
@@ -180,6 +185,13 @@ class EnvConfig:
                 f"{' and '.join(given)} {'need' if len(given) > 1 else 'needs'} max_joint_error_start (the "
                 f"tolerance the curriculum starts from); without one curriculum_steps must be 0 and "
                 f"curriculum_min_length null"
+            )
+        if isinstance(self.termination_grace, bool) or not (
+            0.0 <= self.termination_grace < self.episode_length * self.ctrl_dt
+        ):
+            raise ValueError(
+                f"termination_grace must be in [0, {self.episode_length * self.ctrl_dt:g}) s (the episode's "
+                f"length), got {self.termination_grace!r}"
             )
         if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
             raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")
@@ -614,6 +626,9 @@ class GaitEnv(Env):
         if cfg.max_pelvis_lag is not None:
             lag_off = jnp.abs(lag) > cfg.max_pelvis_lag
             off = off | lag_off
+        if cfg.termination_grace > 0:
+            waiting = data.time - state.info["start_time"] < cfg.termination_grace
+            off, lag_off = off & ~waiting, lag_off & ~waiting
         done = fell | off | nan
         reward = jnp.where(nan, 0.0, reward)
         exo_cmd = self._ctrl(action)[self._exo_id] if cfg.exo else jnp.zeros(())

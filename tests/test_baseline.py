@@ -423,6 +423,28 @@ def test_each_stage_3_variant_has_a_twin_without_the_exo(variant, twin, effort):
         jax.tree.map(np.testing.assert_array_equal, params["human"], source.params["human"])
 
 
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_grace25_trains_each_025_member_on_with_the_termination_grace():
+    """study.json's `grace25` (thirty-second session): each seed's committed 0.25 member trained on under its
+    own rules plus a 2 s termination grace after each reset (`EnvConfig.termination_grace`), the curriculum
+    restarted from 0.7 rad at stage 2's pace as `noexo50`'s. Every network of the source goes on."""
+    from mjx_gait import train
+    from mjx_gait.env import GaitEnv
+
+    init = str(STUDY_WEAKNESS / "weakness_0.25_seed{seed}")
+    (_, twin), (dirs, members) = (_study_members(v, "unused", init, impl="jax", resume=False)
+                                  for v in ("noexo50", "grace25"))
+    assert [d.name for d in dirs] == [f"weakness_0.25_seed{s}" for s in range(3)]
+    for seed, (member, other) in enumerate(zip(members, twin, strict=True)):
+        assert member.env.alpha_value == 0.25 and not member.env.exo and member.env.termination_grace == 2.0
+        assert dataclasses.replace(member.env, alpha=0.5, termination_grace=0.0) == other.env
+        assert member.ppo == other.ppo
+        assert member.init_checkpoint.endswith(f"weakness_0.25_seed{seed}/checkpoints/1009")
+        params, _ = train._transfer(member, GaitEnv(member.env), lambda message: None)
+        source = checkpoint.restore_networks(STUDY_WEAKNESS / f"weakness_0.25_seed{seed}")
+        jax.tree.map(np.testing.assert_array_equal, params, source.params)
+
+
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one
 # learning rate for both actors), `exo_kl` (thirtieth; a KL-adapted rate per actor) and `exo_explore`
 # (thirty-first; `exo_kl` with the exo's initial std 0.37), each from the alpha-0.5 members. `exo_kl` is the

@@ -68,6 +68,7 @@ def test_old_layout_is_read_with_identical_values(old):
     defaults["keep_every"] = None
     defaults["ppo.kl_per_agent"] = False
     defaults["env.reward.effort"] = 0.0
+    defaults["env.termination_grace"] = 0.0
     assert added <= set(defaults) and all(flat[name] == defaults[name] for name in added)
     # Today's layout passes through unchanged and round-trips.
     assert config.migrate(new) == new
@@ -125,6 +126,7 @@ def test_migration_refuses_what_no_run_can_have_written(old):
         "env.max_joint_error_start: stored (absent), requested None",
         f"env.max_pelvis_lag: stored (absent), requested {lag!r}",
         "env.reward.effort: stored (absent), requested 0.0",
+        "env.termination_grace: stored (absent), requested 0.0",
         "ppo.desired_kl: stored (absent), requested None",
         "ppo.kl_per_agent: stored (absent), requested False",
         "ppo.max_learning_rate: stored (absent), requested 0.01",

@@ -104,6 +104,29 @@ def test_pelvis_lag_is_measured_from_the_start_and_ends_the_episode(exo_env, exo
         assert float(out.metrics["lag_off"]) == ended  # the lag's share of off_reference
 
 
+def test_termination_grace_holds_the_joint_and_lag_rules_but_not_a_fall(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    a = jnp.zeros(27).at[26].set(1.0)
+    s1 = step(step(reset(jax.random.PRNGKey(4)), a), a)
+    since = float(s1.pipeline_state.time - s1.info["start_time"])
+    assert since == pytest.approx(2 / 30, abs=1e-4)  # two control steps after the reset
+    err, lag = float(s1.metrics["joint_error"]), abs(float(s1.metrics["pelvis_lag"]))
+    strict = dataclasses.replace(exo_env.config, max_joint_error=err * 0.9, max_pelvis_lag=lag * 0.9)
+    low = s1.pipeline_state.replace(qpos=s1.pipeline_state.qpos.at[2].set(0.5))  # below 0.65 m: a fall
+    # Both rules would end it; a grace longer than the 2/30 s since the reset holds them, a shorter one not.
+    for grace, ended in ((0.0, 1.0), (since * 0.9, 1.0), (since * 1.1, 0.0), (1.0, 0.0)):
+        held = copy.copy(exo_env)
+        held.config = dataclasses.replace(strict, termination_grace=grace)
+        out = held._finish(s1, s1.pipeline_state, a, jnp.array(False))
+        assert float(out.done) == ended and float(out.metrics["off_reference"]) == ended
+        assert float(out.metrics["lag_off"]) == ended
+        fallen = held._finish(s1, low, a, jnp.array(False))
+        assert float(fallen.done) == 1.0 and float(fallen.metrics["fell"]) == 1.0
+    for bad in (-0.1, 10.0, True):
+        with pytest.raises(ValueError, match=rf"termination_grace must be in \[0, 10\) s .*got {bad!r}"):
+            dataclasses.replace(exo_env.config, termination_grace=bad)
+
+
 def test_the_effort_term_charges_the_muscles_activations_and_joins_the_reward(exo_env, exo_env_fns):
     reset, step = exo_env_fns
     a = jnp.full(27, 0.2).at[26].set(-1.0)  # the exo at full torque: not a muscle, so no effort
