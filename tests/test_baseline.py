@@ -453,6 +453,7 @@ STUDY_STAGE_3 = {
     "exo": (RESULTS / "exo_one_rate", 198),
     "exo_kl": (RESULTS / "study" / "exo_kl", 252),
     "exo_explore": (RESULTS / "exo_explore", 319),
+    "exo_effort": (RESULTS / "exo_effort", 178),  # thirty-second session, H200
 }
 
 
@@ -494,14 +495,52 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
         if variant == "exo":
             assert all(-7.0 < t < -3.5 for t in torque)
             assert np.mean(torque) < np.mean([r["env/exo_torque"] for r in rows[95:105]])
-        elif variant == "exo_explore":
-            assert first < -7.0 and all(-4.5 < t < -3.0 for t in torque) and np.mean(torque) > first + 3.0
+        elif variant in ("exo_explore", "exo_effort"):
+            # Paid for the load it takes off the muscles (exo_effort), the exo still came back to as little:
+            # -7.3 to -7.7 N·m over the first five iterations, -2.8 to -3.4 over the last five.
+            assert first < -7.0 and all(-4.5 < t < -2.8 for t in torque) and np.mean(torque) > first + 3.0
             assert rows[0]["action_std/exo"] > 0.34 and rows[-1]["action_std/exo"] < 0.13
+            if variant == "exo_effort":  # -dt x mean a^2 (unweighted) over the last five iterations
+                assert all(-0.0111 < r["env/reward/effort"] < -0.0105 for r in rows[-5:])
         else:
             assert all(-4.0 < t < -3.0 for t in torque) and np.mean(torque) > first + 0.15
             # Its own rate: at the 1e-2 cap in the checkpoint, where the human's is at most 1.2e-4.
             human_rate, exo_rate, critic_rate = stored.metadata["learning_rate"]
             assert exo_rate == pytest.approx(1e-2) and human_rate < 1.2e-4 and critic_rate <= human_rate
+
+
+# Trained on from a stage-2 member without the exo (thirty-second session, H200, 180 iterations each):
+# `noexo50`, the twin of the exo runs at 0.5, and `grace25`, the 0.25 members under a termination grace.
+STUDY_TWINS = {
+    "noexo50": (RESULTS / "noexo50", "weakness_0.50", 262, 0.0, (88, 90, 102)),
+    "grace25": (RESULTS / "grace25", "weakness_0.25", 1009, 2.0, (42, 42, 42)),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(STUDY_TWINS))
+def test_the_committed_runs_trained_on_from_stage_2_restore_and_study_json_resumes_them(variant):
+    from mjx_gait import train, train_batched
+
+    folder, member_name, source_step, grace, floor = STUDY_TWINS[variant]
+    if not folder.is_dir():
+        pytest.skip(f"no committed {variant} runs")
+    dirs, members = _study_members(variant, folder, init=str(STUDY_WEAKNESS / (member_name + "_seed{seed}")))
+    assert sorted(d.name for d in folder.iterdir()) == [f"{member_name}_seed{s}" for s in range(3)]
+    for d, member in zip(dirs, members, strict=True):
+        assert train.check_run_dir(d, member, resume=True, overwrite=False)
+    assert train_batched._common_step(dirs) == 180
+    for seed, d in enumerate(dirs):
+        stored = checkpoint.restore_networks(d)
+        assert not stored.run_config.env.exo and stored.run_config.env.termination_grace == grace
+        assert stored.run_config.init_checkpoint.endswith(f"{member_name}_seed{seed}/checkpoints/{source_step}")
+        source = checkpoint.restore_networks(STUDY_WEAKNESS / f"{member_name}_seed{seed}")
+        human, before = jax.tree.leaves(stored.params["human"])[0], jax.tree.leaves(source.params["human"])[0]
+        assert np.abs(np.asarray(human) - np.asarray(before)).max() > 1e-4
+        # The restarted curriculum, 0.7 rad at stage 2's pace, reached its 0.6 floor at these iterations.
+        rows = checkpoint.read_progress(d)
+        assert rows[0]["schedule/max_joint_error"] == pytest.approx(0.7, abs=1e-3)
+        assert next(r["iteration"] for r in rows if r["schedule/max_joint_error"] < 0.6 + 1e-6) == floor[seed]
+        assert stored.metadata["schedule"]["max_joint_error"] == pytest.approx(0.6)
 
 
 def test_with_its_own_rate_the_exo_actor_moves_fifty_times_as_far_each_iteration():
