@@ -513,7 +513,7 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
 # `noexo50`, the twin of the exo runs at 0.5, and `grace25`, the 0.25 members under a termination grace.
 STUDY_TWINS = {
     "noexo50": (RESULTS / "noexo50", "weakness_0.50", 262, 0.0, (88, 90, 102)),
-    "grace25": (RESULTS / "grace25", "weakness_0.25", 1009, 2.0, (42, 42, 42)),
+    "grace25": (RESULTS / "study" / "grace25", "weakness_0.25", 1009, 2.0, (42, 42, 42)),
 }
 
 

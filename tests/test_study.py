@@ -175,8 +175,9 @@ def test_cli_study_names_the_missing_folder_among_several(tmp_path, capsys):
     assert exc.value.code == 2 and f"--study {tmp_path / 'nope'}: no such directory" in err
 
 
-# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 at 1009, 0.5 + exo from
-# `exo_kl` at 252 (32 envs x 20 s, CPU; results/NOTES.md, 2026-12-25, thirty-first session).
+# Alpha 1 from the control (3 seeds, 172 iterations), 0.75 and 0.5 at 262, 0.25 from `grace25` (1009 + 180
+# under the termination grace), 0.5 + exo from `exo_kl` at 252 (32 envs x 20 s, CPU; results/NOTES.md,
+# 2026-12-25, thirty-second session).
 STUDY_EVAL = RESULTS / "study" / "eval_cpu"
 
 
@@ -193,13 +194,14 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
     assert all(len(runs) == 3 for runs in seeds.values())
     assert all(e["n_envs"] == 32 and e["seconds"] == 20.0 for e in data["evaluations"])
     assert pooled[Condition(1.0)]["source"] == "results/study/control/weakness_1.00_seed0"
-    # Every condition but 0.25 walks the 20 s (the exo's seed 1 loses 1 of 32, 3 %); at 0.25 1, 3 and 3 of
-    # 32 envs fall (7 % in all; at 688 2 / 3 / 4), within about 2 s of the reset: the issue's "every
-    # condition walks" (<= 5 %) does not hold yet at 0.25.
+    assert pooled[Condition(0.25)]["source"] == "results/study/grace25/weakness_0.25_seed0"
+    # Every condition walks the 20 s (<= 5 % fall): 0.25 and the exo each lose 1 env of 96 (1 %), both in
+    # seed 1. At 0.25 the members at 1009 without the grace lost 1 / 3 / 3 (7 %), at 688 2 / 3 / 4.
     falls = {label: [s["n_fallen"] for s in runs] for label, runs in seeds.items()}
     assert falls == {"alpha=1.00": [0, 0, 0], "alpha=0.75": [0, 0, 0], "alpha=0.50": [0, 0, 0],
-                     "alpha=0.25": [1, 3, 3], "alpha=0.50+exo": [0, 1, 0]}
-    assert all(s["fall_time_mean"] < 2.5 for s in seeds["alpha=0.25"])
+                     "alpha=0.25": [0, 1, 0], "alpha=0.50+exo": [0, 1, 0]}
+    assert all(sum(f) / (3 * 32) <= 0.05 for f in falls.values())
+    assert seeds["alpha=0.25"][1]["fall_time_mean"] < 2.0  # still in the first 2 s after the reset
     # The exo actor with its own rate learned to give less torque than it started with: the deterministic
     # actor's -1.7 to -2.6 N·m over the gait cycle on average (of 100), at most -11 N·m, so the exo rows
     # still compare mostly more training at alpha 0.5, not assistance.
@@ -211,9 +213,9 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
         values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
     assert checked == {
-        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.1 %
+        "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.8 %
         "ankle r falls with weakness": False,  # 0.993, 0.990, 0.984, 0.985
-        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 1.15 m/s
+        "walking speed falls with weakness": False,  # 1.19, 0.86, 1.16, 0.90 m/s
         # left share 0.59, 0.55, 0.51, 0.56
         "peak force shifts to the left leg with weakness (left share of L + R)": False,
         "the exo at alpha 0.5 lowers |ankle ROM SI|": True,  # 7.8 -> 5.4 %
@@ -281,6 +283,20 @@ def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, mo
     assert merged[Condition(0.5, exo=True)] == [stages / "exo" / "exo_0.50_seed0"]
     monkeypatch.setenv(study.STUDY_VARIABLE, str(stages / "exo"))
     assert study.study_folders() == [stages / "exo"]
+
+
+@pytest.mark.skipif(not (RESULTS / "study" / "grace25").is_dir(), reason="no committed study")
+def test_the_committed_study_takes_025_from_grace25_and_the_rest_from_their_stages(monkeypatch):
+    """What notebook 03 and a plain `evaluate --study` of results/study read: `grace25` comes before
+    `weakness` in name order, so alpha 0.25 is the grace runs and the 1009 members stay their source."""
+    monkeypatch.delenv(study.STUDY_VARIABLE, raising=False)
+    merged = study.merged_seed_runs(study.study_folders())
+    stages = RESULTS / "study"
+    expect = {Condition(1.0): ("control", "weakness_1.00"), Condition(0.75): ("weakness", "weakness_0.75"),
+              Condition(0.5): ("weakness", "weakness_0.50"), Condition(0.25): ("grace25", "weakness_0.25"),
+              Condition(0.5, exo=True): ("exo_kl", "exo_0.50")}
+    assert {c: merged[c] for c in expect} == {
+        c: [stages / folder / f"{name}_seed{s}" for s in range(3)] for c, (folder, name) in expect.items()}
 
 
 def test_cli_study_condition_trained_takes_the_conditions_its_folders_hold(tmp_path, monkeypatch, capsys):
