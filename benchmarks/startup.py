@@ -37,27 +37,24 @@ def summarize(start_phase, fell, alive, ctrl_dt: float, lag_off=None) -> dict:
     fallen = fell.any(0)
     bins = np.minimum((start_phase % 1.0 * BINS).astype(int), BINS - 1)
     own_end = alive.sum(0)
-
-    def rule(b):
-        if own_end[b] == fell.shape[0]:
-            return None
-        last = own_end[b] - 1
-        return "fall" if fell[last, b] else "lag" if lag_off[last, b] else "joint"
-
-    fallers = [{"start_phase": round(float(start_phase[b]), 4),
-                "fell_s": round(float((fell[:, b].argmax() + 1) * ctrl_dt), 3),
-                "own_episode_ended_s": round(float(own_end[b] * ctrl_dt), 3)}
-               for b in np.flatnonzero(fallen)]
     if lag_off is not None:
         lag_off = np.asarray(lag_off, bool)
-        for f, b in zip(fallers, np.flatnonzero(fallen)):
-            f["ended_by"] = rule(b)
+
+    def faller(b):
+        out = {"start_phase": round(float(start_phase[b]), 4),
+               "fell_s": round(float((fell[:, b].argmax() + 1) * ctrl_dt), 3),
+               "own_episode_ended_s": round(float(own_end[b] * ctrl_dt), 3)}
+        if lag_off is not None and (own_end[b] < fell.shape[0] or fell[-1, b]):
+            last = own_end[b] - 1  # the step that ended the own episode
+            out["ended_by"] = "fall" if fell[last, b] else "lag" if lag_off[last, b] else "joint"
+        return out
+
     return {
         "envs": int(fell.shape[1]), "falls": int(fallen.sum()),
         "falls_by_start_eighth": [int((fallen & (bins == b)).sum()) for b in range(BINS)],
         "envs_by_start_eighth": [int((bins == b).sum()) for b in range(BINS)],
         "ended_by_own_rules_without_falling": int(((own_end < fell.shape[0]) & ~fallen).sum()),
-        "fallers": fallers,
+        "fallers": [faller(b) for b in np.flatnonzero(fallen)],
     }
 
 
@@ -70,8 +67,8 @@ def run(checkpoint_path, n_envs: int, seconds: float, seed: int = 0, impl: str =
     def record(state):
         return state.metrics["fell"], state.metrics["lag_off"], jax.vmap(env.phase)(state.pipeline_state)
 
-    (fell, lag_off, phase), alive = termination.policy_rollout(env, policy, net.params, net.normalizer, n_envs,
-                                                      n_steps, seed, False, record, schedule)
+    (fell, lag_off, phase), alive = termination.policy_rollout(env, policy, net.params, net.normalizer,
+                                                               n_envs, n_steps, seed, False, record, schedule)
     # The phase after the first control step, less that step (the reference period at the target speed).
     period = float(env._period / env._rho)
     out = summarize((phase[0] - config.ctrl_dt / period) % 1.0, fell > 0.5, alive, config.ctrl_dt,

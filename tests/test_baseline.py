@@ -532,7 +532,8 @@ def test_the_committed_runs_trained_on_from_stage_2_restore_and_study_json_resum
     for seed, d in enumerate(dirs):
         stored = checkpoint.restore_networks(d)
         assert not stored.run_config.env.exo and stored.run_config.env.termination_grace == grace
-        assert stored.run_config.init_checkpoint.endswith(f"{member_name}_seed{seed}/checkpoints/{source_step}")
+        source_ckpt = f"{member_name}_seed{seed}/checkpoints/{source_step}"
+        assert stored.run_config.init_checkpoint.endswith(source_ckpt)
         source = checkpoint.restore_networks(STUDY_WEAKNESS / f"{member_name}_seed{seed}")
         human, before = jax.tree.leaves(stored.params["human"])[0], jax.tree.leaves(source.params["human"])[0]
         assert np.abs(np.asarray(human) - np.asarray(before)).max() > 1e-4

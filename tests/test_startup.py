@@ -38,6 +38,10 @@ def test_falls_are_binned_by_start_phase_and_timed_against_the_own_episode():
     alive[4:, 0] = False
     out = startup.summarize([0.05, 0.18, 0.99, 1.30], fell, alive, 0.1, lag_off)
     assert [f["ended_by"] for f in out["fallers"]] == ["fall", "lag"]
+    # Env 2 falls at the last step: its own episode ends there too.
+    fell[4, 2] = True
+    out = startup.summarize([0.05, 0.18, 0.99, 1.30], fell, alive, 0.1, lag_off)
+    assert [f["ended_by"] for f in out["fallers"]] == ["fall", "lag", "fall"]
     with pytest.raises(ValueError, match=r"need start_phase \[B\], fell and alive \[T, B\]"):
         startup.summarize([0.1], fell, alive, 0.1)
 
