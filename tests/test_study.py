@@ -257,6 +257,34 @@ def test_exo_explore_meets_both_exo_directions_while_giving_almost_no_torque():
     np.testing.assert_allclose([x.min() for x in torque], [-8.93, -3.88, -16.05], atol=0.01)
 
 
+NOEXO_EVAL = RESULTS / "noexo50_eval_cpu"
+
+
+@pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and NOEXO_EVAL.is_dir()), reason="no committed evaluations")
+def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions():
+    """`evaluate --study results/noexo50 --condition trained` (32 envs x 20 s, CPU; thirty-second session):
+    the alpha-0.5 members trained 180 more iterations under `exo_explore`'s rules, without the exo. Against
+    it `exo_explore` (319 iterations) lowers |ankle SI| (5.75 to 2.4 %) and raises ankle r (0.975 to 0.985),
+    with an exo that gives -0.9 to -2.6 N·m on average, and 139 more iterations: not yet like with like."""
+    import json
+
+    def seed_means(folder, label):
+        runs = json.loads((folder / "seeds.json").read_text())[label]
+        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
+        return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+
+    runs, twin = seed_means(NOEXO_EVAL, "alpha=0.50")
+    _, explore = seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    assert [r["source"] for r in runs] == [f"results/noexo50/weakness_0.50_seed{s}" for s in range(3)]
+    assert [r["n_fallen"] for r in runs] == [0, 0, 0]
+    assert twin["abs_ankle_si"] == pytest.approx(5.75, abs=0.01)
+    assert twin["ankle_r"] == pytest.approx(0.975, abs=1e-3)
+    checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(
+        {Condition(0.5): twin, Condition(0.5, exo=True): explore})}
+    assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
+    assert checked["the exo at alpha 0.5 raises ankle r"] is True
+
+
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
     import json
 
@@ -353,17 +381,17 @@ def test_the_committed_alpha_sweeps_show_each_policy_fitted_to_its_own_strength(
         up = [a for i, a in enumerate(steps) if all(falls[trained][b] == 0 for b in steps[: i + 1])]
         return min(up) if up else None
 
-    # Each of 1, 0.75 and 0.5 keeps every env up at its own strength, and the range it walks in moves
-    # down with the strength it was trained at (0.8, 0.7, 0.5); 0.25 loses some envs even at its own.
-    assert [lowest_without_falls(a) for a in (1.0, 0.75, 0.5)] == pytest.approx([0.8, 0.7, 0.5])
-    assert 0 < falls[0.25][0.25] < 8
-    # At iteration 1009 the 0.25 policy keeps every env up from 0.50 down to 0.30 and loses 1 at its own
-    # 0.25, 2 at 0.55, 6 at 0.60 and all from 0.65 up (at 688: 1 from 0.50 down, 5 at 0.55, all from 0.60
-    # up; at 434: 1 from 0.40 down; at 262: none at 0.45 alone).
-    assert all(falls[0.25][a] == 0 for a in (0.5, 0.45, 0.4, 0.35, 0.3)) and falls[0.25][0.25] == 1
-    assert (falls[0.25][0.55], falls[0.25][0.6]) == (2, 6)
-    assert all(falls[0.25][a] == 8 for a in falls[0.25] if a >= 0.65 - 1e-9)
+    # Every policy keeps every env up at its own strength, and the range it walks in moves down with the
+    # strength it was trained at (0.8, 0.7, 0.5, 0.25).
+    assert [lowest_without_falls(a) for a in SWEEPS] == pytest.approx([0.8, 0.7, 0.5, 0.25])
+    # The 0.25 of record (`grace25`, 1009 + 180) keeps every env up from 0.45 down to 0.25 and loses 2 / 2 /
+    # 1 / 2 at 0.50-0.65 and 7-8 from 0.70 up (the 1009 members: none from 0.50 down to 0.30, 1 at 0.25, 2
+    # at 0.55, 6 at 0.60, all from 0.65 up; at 688 1 from 0.50 down; at 434 1 from 0.40 down).
+    assert [falls[0.25][a] for a in (0.65, 0.6, 0.55, 0.5)] == [2, 1, 2, 2]
+    assert all(falls[0.25][a] >= 7 for a in falls[0.25] if a >= 0.7 - 1e-9)
     # Fitted, not merely more robust: the policies trained at 0.5 and 0.25 fall at full strength.
     assert falls[0.5][1.0] >= 4 and falls[0.25][1.0] == 8 and falls[1.0][1.0] == 0
-    # At 0.2 every policy falls in all 8 envs but 0.25's, which keeps 1 up (at 434 it kept 4).
-    assert [falls[a][0.2] for a in (1.0, 0.75, 0.5, 0.25)] == [8, 8, 8, 7]
+    # At 0.2 every policy falls in all 8 envs (the 1009 members kept 1 up, at 434 4).
+    assert [falls[a][0.2] for a in (1.0, 0.75, 0.5, 0.25)] == [8, 8, 8, 8]
+    source = json.loads((SWEEPS[0.25] / "results.json").read_text())["conditions"][0]["source"]
+    assert source == "results/study/grace25/weakness_0.25_seed0"
