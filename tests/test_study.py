@@ -233,21 +233,23 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
 EXPLORE_EVAL = RESULTS / "exo_explore_eval_cpu"
 
 
+def _seed_means(folder, label):
+    """A committed evaluation's runs of `label` (seeds.json) and the mean over them of each direction value."""
+    import json
+
+    runs = json.loads((folder / "seeds.json").read_text())[label]
+    each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
+    return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+
+
 @pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and STUDY_EVAL.is_dir()), reason="no committed evaluations")
 def test_exo_explore_meets_both_exo_directions_while_giving_almost_no_torque():
     """`evaluate --study results/exo_explore --condition trained` (32 envs x 20 s, CPU), against the
     study's unassisted alpha 0.5 (results/NOTES.md, 2026-12-25): the exo directions hold, but its actor
     gives -0.9 to -2.6 N·m on average, so the rows differ mostly by 319 more iterations at alpha 0.5, which
     study.json's `noexo50` is there to measure."""
-    import json
-
-    def seed_means(folder, label):
-        runs = json.loads((folder / "seeds.json").read_text())[label]
-        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
-        return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
-
-    runs, explore = seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
-    _, half = seed_means(STUDY_EVAL, "alpha=0.50")
+    runs, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    _, half = _seed_means(STUDY_EVAL, "alpha=0.50")
     assert [r["source"] for r in runs] == [f"results/exo_explore/exo_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert explore["abs_ankle_si"] == pytest.approx(2.37, abs=0.01) and half["abs_ankle_si"] > 7.8
@@ -266,15 +268,8 @@ def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions(
     the alpha-0.5 members trained 180 more iterations under `exo_explore`'s rules, without the exo. Against
     it `exo_explore` (319 iterations) lowers |ankle SI| (5.75 to 2.4 %) and raises ankle r (0.975 to 0.985),
     with an exo that gives -0.9 to -2.6 N·m on average, and 139 more iterations: not yet like with like."""
-    import json
-
-    def seed_means(folder, label):
-        runs = json.loads((folder / "seeds.json").read_text())[label]
-        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
-        return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
-
-    runs, twin = seed_means(NOEXO_EVAL, "alpha=0.50")
-    _, explore = seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    runs, twin = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    _, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
     assert [r["source"] for r in runs] == [f"results/noexo50/weakness_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert twin["abs_ankle_si"] == pytest.approx(5.75, abs=0.01)
