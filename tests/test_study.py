@@ -234,7 +234,7 @@ EXPLORE_EVAL = RESULTS / "exo_explore_eval_cpu"
 
 
 def _seed_means(folder, label):
-    """A committed evaluation's runs of `label` (seeds.json) and the mean over them of each direction value."""
+    """A committed evaluation's runs of `label` (seeds.json) and the mean over them of each direction."""
     import json
 
     runs = json.loads((folder / "seeds.json").read_text())[label]
