@@ -12,39 +12,7 @@
 # "xla_flags" field tells them apart.
 set -uo pipefail  # no -e: one failing part must not lose the others' lines
 
-cd "$(dirname "$0")/.."
-export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
-OUT="${OUT:-benchmarks/results}"
-mkdir -p "$OUT"
-LOG="$OUT/bench.jsonl"
-PY="${PYTHON:-python}"
-IMPL="${IMPL:-jax}"
-TOTAL="${BENCH_SECONDS:-460}"
-if [[ "${TRITON_GEMM:-0}" != 0 ]]; then
-    export XLA_FLAGS="${XLA_FLAGS:+$XLA_FLAGS }--xla_gpu_triton_gemm_any=true"
-fi
-START=$SECONDS
-
-left() { echo $((TOTAL - (SECONDS - START))); }
-
-# Runs "$@" with a wall-clock cap of min($1, what is left) seconds; logs its duration.
-capped() {
-    local want=$1
-    shift
-    local cap
-    cap=$(left)
-    ((want < cap)) && cap=$want
-    if ((cap < 20)); then
-        echo "gpu_run: no time left for: $*" >&2
-        return 0
-    fi
-    echo "gpu_run: [$(left) s left] running (cap ${cap} s): $*" >&2
-    local t0=$SECONDS
-    timeout --signal=INT --kill-after=10 "$cap" "$@"
-    echo "gpu_run: exit $? after $((SECONDS - t0)) s" >&2
-}
-
-"$PY" -c 'import jax; print("gpu_run: devices", jax.devices(), "jax", jax.__version__)' >&2
+source "$(dirname "$0")/gpu_common.sh"
 
 # 0. float32 accuracy against native MuJoCo of the impl(s) measured here (warp: includes its first kernel
 # compilation, minutes on a cold cache).

@@ -260,6 +260,8 @@ def plot(folder: str | os.PathLike) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mjx_gait import figures
+
     folder = Path(folder)
     curves = {name: read_csv(p) for name, p in curve_files(folder).items()}
     if not curves:
@@ -283,7 +285,7 @@ def plot(folder: str | os.PathLike) -> Path:
     fig.tight_layout()
     path = folder / "overlay.png"
     # 100 dpi (was 110): the 7-point ticks and legend still read, in 12 % fewer bytes that GPU calls carry.
-    fig.savefig(path, dpi=100)
+    figures.save_png(fig, path, dpi=100)
     plt.close(fig)
     table = folder / "summary.md"
     # Episode length alone cannot rank a stricter termination rule. The joint error is the one the run's
@@ -317,6 +319,8 @@ def curve(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mjx_gait import figures
+
     run_dir = Path(run_dir)
     rows = read_csv(run_dir / "progress.csv")
     x = [r["env_steps"] / 1e6 for r in rows]
@@ -336,7 +340,7 @@ def curve(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> P
     fig.suptitle(f"{run_dir.name}: {len(rows)} iterations, {x[-1]:.1f}M env steps", fontsize=10)
     fig.tight_layout()
     path = Path(out) if out else run_dir / "curve.png"
-    fig.savefig(path, dpi=110)
+    figures.save_png(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -7,6 +7,7 @@ object API on an Agg canvas (no pyplot state, works headless) and returned, so n
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,11 +31,30 @@ def _new_figure(nrows: int, ncols: int, panel_size=(3.2, 2.4), **subplot_kw):
     return fig, axes
 
 
+def save_png(fig, path, dpi: int) -> Path:
+    """`fig` as a 256-colour palette PNG: line plots lose nothing visible and about two thirds of their
+    bytes, which every committed figure costs each GPU call (the working tree travels with it)."""
+    from PIL import Image  # matplotlib's own dependency
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    buffer.seek(0)
+    quantize_png(Image.open(buffer), path)
+    return path
+
+
+def quantize_png(image, path) -> None:
+    """Write `image` (a PIL image) to `path` as an optimized PNG of at most 256 colours."""
+    from PIL import Image
+
+    image.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(path, "PNG", optimize=True)
+
+
 def _finish(fig: Figure, path, dpi: int) -> Figure:
     if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi)
+        save_png(fig, path, dpi)
     return fig
 
 

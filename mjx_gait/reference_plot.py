@@ -12,6 +12,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from mjx_gait import figures
+
 
 def plot_reference_fit(fit, path: str | Path | None = None, dpi: int = 120) -> Figure:
     """One panel per channel of `fit` (joints, then pelvis angles), in degrees over % of the stride.
@@ -59,5 +61,5 @@ def plot_reference_fit(fit, path: str | Path | None = None, dpi: int = 120) -> F
         fontsize=9,
     )
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        figures.save_png(fig, path, dpi)
     return fig

@@ -315,8 +315,8 @@ def _check_finite(
         )
 
 
-def run_from_args(args) -> list[StageResult]:
-    """The CLI's batched run (`--alphas` and/or `--seeds`), after `_cli.check_train_args`."""
+def config_from_args(args) -> tuple[RunConfig, list[float], list[int]]:
+    """The batched run's base config, its alphas and its seeds, from the parsed CLI arguments."""
     default_alpha, _ = train.STAGE_DEFAULTS[args.stage]
     alphas = args.alphas or [default_alpha if args.alpha is None else args.alpha]
     seeds = list(range(args.seed, args.seed + (args.seeds or 1)))
@@ -325,6 +325,12 @@ def run_from_args(args) -> list[StageResult]:
     run = train._make_run_config(
         args, train._ppo_config(args, steps), args.stage, alphas[0], exo, args.init_checkpoint
     )
+    return run, alphas, seeds
+
+
+def run_from_args(args) -> list[StageResult]:
+    """The CLI's batched run (`--alphas` and/or `--seeds`), after `_cli.check_train_args`."""
+    run, alphas, seeds = config_from_args(args)
     if run.init_checkpoint is not None and "{" not in run.init_checkpoint:
         # Pin the step now: the source run may go on and write newer checkpoints (a per-member
         # `{seed}`/`{alpha}` source is pinned per member, `member_configs`).

@@ -242,7 +242,7 @@ def _normalized(normalizer, critic_obs, clip):
 def _study_members(variant: str, output_dir: Path | str, init: str | None = None, *, impl: str = "warp",
                    resume: bool = True):
     """study.json's `variant` as `train` would build it into `output_dir`: (run dirs, member configs)."""
-    from mjx_gait import _cli, train, train_batched
+    from mjx_gait import _cli, train_batched
 
     argv = json.loads((RESULTS.parent / "benchmarks" / "sweeps" / "study.json").read_text())[variant]
     if init is not None:  # on the GPU machine /tmp/init/...; a resume ignores the path
@@ -251,11 +251,8 @@ def _study_members(variant: str, output_dir: Path | str, init: str | None = None
     args = parser.parse_args([*argv, "--impl", impl, "--output-dir", str(output_dir),
                               *(["--resume"] if resume else [])])
     _cli.check_train_args(parser, args)
-    alpha, exo = train.STAGE_DEFAULTS[args.stage]
-    alphas = args.alphas or [alpha]
-    run = train._make_run_config(args, train._ppo_config(args, None), args.stage, alphas[0], exo,
-                                 args.init_checkpoint)
-    members = train_batched.member_configs(run, alphas, list(range(args.seed, args.seed + (args.seeds or 1))))
+    run, alphas, seeds = train_batched.config_from_args(args)
+    members = train_batched.member_configs(run, alphas, seeds)
     return [Path(output_dir) / train_batched.member_name(m) for m in members], members
 
 
@@ -438,11 +435,31 @@ def test_grace25_trains_each_025_member_on_with_the_termination_grace():
     for seed, (member, other) in enumerate(zip(members, twin, strict=True)):
         assert member.env.alpha_value == 0.25 and not member.env.exo and member.env.termination_grace == 2.0
         assert dataclasses.replace(member.env, alpha=0.5, termination_grace=0.0) == other.env
-        assert member.ppo == other.ppo
+        # noexo50 stops at exo_explore's length (320 iterations); grace25 has the preset's budget.
+        assert dataclasses.replace(member.ppo, num_timesteps=other.ppo.num_timesteps) == other.ppo
+        assert other.ppo.num_timesteps == 320 * 2048 * 16
         assert member.init_checkpoint.endswith(f"weakness_0.25_seed{seed}/checkpoints/1009")
         params, _ = train._transfer(member, GaitEnv(member.env), lambda message: None)
         source = checkpoint.restore_networks(STUDY_WEAKNESS / f"weakness_0.25_seed{seed}")
         jax.tree.map(np.testing.assert_array_equal, params, source.params)
+
+
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_exo_falls_is_exo_explore_with_only_falls_ending_an_episode():
+    """study.json's `exo_falls` (thirty-third session): `exo_explore` with the joint and lag rules held for
+    the whole episode (a grace of 33 s of its 33.3 s), so that only a fall ends one. The probe
+    (`results/study/exo_probe_cpu/`) found that a constant -20 N·m raised the reward a step but let the
+    joint tolerance end 8 of 8 episodes: this asks whether the rules, not the reward, keep the exo at zero."""
+    init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
+    (_, explore), (dirs, falls) = (_study_members(v, "unused", init, impl="jax", resume=False)
+                                   for v in ("exo_explore", "exo_falls"))
+    assert [d.name for d in dirs] == [f"exo_0.50_seed{s}" for s in range(3)]
+    for a, b in zip(explore, falls, strict=True):
+        assert b.env.exo and b.env.termination_grace == 33.0
+        assert b.env.episode_length * b.env.ctrl_dt > 33.0  # every step of an episode but the last 0.3 s
+        assert dataclasses.replace(b.env, termination_grace=0.0) == a.env
+        assert dataclasses.replace(b.ppo, num_timesteps=a.ppo.num_timesteps) == a.ppo
+        assert b.init_checkpoint == a.init_checkpoint
 
 
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one

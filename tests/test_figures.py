@@ -49,6 +49,27 @@ def test_figures_write_pngs(tmp_path):
         figures.plot_exo_torque(sweep[0])
 
 
+def test_figures_are_palette_pngs_that_look_like_the_full_colour_render(tmp_path):
+    """Figures are written with at most 256 colours (`figures.save_png`): the same picture, pixel for pixel
+    within a few levels of 255, in a fraction of the bytes of matplotlib's RGBA file."""
+    import io
+
+    from PIL import Image
+
+    sweep = [fake_result(Condition(a), rom_si=(0.0, 0.1, -0.5 * (1 - a))) for a in (1.0, 0.75, 0.5, 0.25)]
+    fig = figures.plot_joint_angles(sweep, tmp_path / "fig2.png")
+    full = io.BytesIO()
+    fig.savefig(full, format="png", dpi=150)
+    reference = np.asarray(Image.open(io.BytesIO(full.getvalue())).convert("RGB"), dtype=float)
+    written = Image.open(tmp_path / "fig2.png")
+    assert written.mode == "P" and len(written.getcolors(256)) <= 256
+    pixels = np.asarray(written.convert("RGB"), dtype=float)
+    assert pixels.shape == reference.shape  # same size: the dpi went through
+    error = np.abs(pixels - reference)
+    assert error.mean() < 0.5 and np.percentile(error, 99.9) < 20
+    assert (tmp_path / "fig2.png").stat().st_size < 0.6 * len(full.getvalue())
+
+
 def test_learning_curves_from_rows_and_csv(tmp_path):
     rows = [{"env_steps": 1000 * i, "reward": 0.1 * i, "episode_length": 10 * i} for i in range(5)]
     path = tmp_path / "log.csv"
