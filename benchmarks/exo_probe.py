@@ -9,6 +9,10 @@ rollout, falls, and the env's measured exo torque.
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --torques 0,-10,-20,-30
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --profile pushoff \
         --torques=-10,-20,-40
+    python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --grace 33
+
+`--grace S` holds the joint and lag rules for S s after each reset (`EnvConfig.termination_grace`; 33 s
+of a 33.3 s episode: only a fall ends one, as in study.json's `exo_falls`).
 """
 
 from __future__ import annotations
@@ -58,14 +62,16 @@ def phase_of(state_obs):
 
 
 def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed: int = 0,
-          impl: str = "jax", compiler_options=None, profile: str = "constant") -> list[dict]:
+          impl: str = "jax", compiler_options=None, profile: str = "constant",
+          grace: float | None = None) -> list[dict]:
     """One row per torque (None: the exo actor's own command); `profile` "constant" holds it, "pushoff"
-    makes it the peak of `pushoff_torque`."""
+    makes it the peak of `pushoff_torque`; `grace` (s) replaces the run's termination grace."""
     if profile not in PROFILES:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
 
-    net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl)
+    overrides = {} if grace is None else {"termination_grace": grace}
+    net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl, **overrides)
     if not config.exo:
         raise SystemExit(f"--checkpoint {checkpoint_path}: its env has no exo (an exo stage's run is needed)")
     exo_index = int(env.agent_actions["exo"][0])
@@ -91,7 +97,7 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
         steps = alive.sum()
         rows.append({
             "checkpoint": str(checkpoint_path), "profile": "own" if torque is None else profile,
-            "torque": torque, "n_envs": n_envs, "seconds": seconds,
+            "torque": torque, "n_envs": n_envs, "seconds": seconds, "grace": config.termination_grace,
             "reward_per_step": float((reward * alive).sum() / steps),
             "return": float((reward * alive).sum(axis=0).mean()),
             "falls": int((fell * alive).sum()), "ended": int((~alive[-1]).sum()),
@@ -111,11 +117,13 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    parser.add_argument("--grace", type=float, default=None,
+                        help="termination grace, s after each reset (default: the run's own)")
     args = parser.parse_args(argv)
     if args.n_envs < 1 or args.seconds <= 0:
         parser.error(f"--n-envs {args.n_envs} and --seconds {args.seconds}: both must be positive")
     rows = probe(args.checkpoint, [None, *parse_torques(args.torques)], args.n_envs, args.seconds, args.seed,
-                 args.impl, profile=args.profile)
+                 args.impl, profile=args.profile, grace=args.grace)
     for row in rows:
         print(json.dumps(row))
     sys.stdout.flush()

@@ -91,14 +91,15 @@ def policy_rollout(env, policy, params, normalizer, n_envs: int, n_steps: int, s
     return jax.tree.map(np.asarray, recorded), np.asarray(alive) > 0.5
 
 
-def checkpoint_policy(checkpoint_path, impl: str = "jax"):
-    """What a checkpoint's rollouts start from: (restored networks, its env config at `impl`, the env,
-    `ppo.make_policy`'s policy, the curriculum schedule where training left it)."""
+def checkpoint_policy(checkpoint_path, impl: str = "jax", **env_overrides):
+    """What a checkpoint's rollouts start from: (restored networks, its env config at `impl` with
+    `env_overrides` (EnvConfig fields), the env, `ppo.make_policy`'s policy, the curriculum schedule where
+    training left it)."""
     from mjx_gait import checkpoint, ppo
     from mjx_gait import env as env_lib
 
     net = checkpoint.restore_networks(checkpoint_path)
-    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl))
+    config = dataclasses.replace(net.run_config.env, impl=env_lib.resolve_impl(impl), **env_overrides)
     env = env_lib.GaitEnv(config)
     return net, config, env, ppo.make_policy(env, net.run_config.ppo), net.metadata.get("schedule") or {}
 

@@ -1,5 +1,6 @@
 """benchmarks.exo_probe's arguments (the probe itself is a CPU minute per torque: results/NOTES.md)."""
 
+import dataclasses
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -23,6 +24,21 @@ def test_torques_parse_and_bad_ones_are_named():
 def test_a_run_without_an_exo_is_refused_by_name():
     with pytest.raises(SystemExit, match="its env has no exo"):
         exo_probe.probe(RESULTS / "baseline", [0.0])
+
+
+EXO_KL = RESULTS / "study" / "exo_kl" / "exo_0.50_seed0"
+
+
+@pytest.mark.skipif(not EXO_KL.is_dir(), reason="no committed stage-3 runs")
+def test_the_grace_replaces_the_runs_own_and_a_bad_one_is_named():
+    from benchmarks import termination
+
+    _, config, env, _, _ = termination.checkpoint_policy(EXO_KL, "jax", termination_grace=33.0)
+    assert config.termination_grace == env.config.termination_grace == 33.0
+    stored = termination.checkpoint_policy(EXO_KL, "jax")[1]
+    assert stored.termination_grace == 0.0 and dataclasses.replace(stored, termination_grace=33.0) == config
+    with pytest.raises(ValueError, match=r"termination_grace must be in \[0, 33.3+\) s .* got 40.0"):
+        exo_probe.probe(EXO_KL, [0.0], grace=40.0)
 
 
 def test_the_pushoff_burst_peaks_at_half_the_cycle_and_is_zero_outside_35_to_65_percent():
