@@ -12,7 +12,7 @@ rollout, falls, and the env's measured exo torque.
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --grace 33
 
 `--grace S` holds the joint and lag rules for S s after each reset (`EnvConfig.termination_grace`; 33 s
-of a 33.3 s episode: only a fall ends one, as in study.json's `exo_falls`).
+of a 33.3 s episode: only a fall ends one), to ask whether those rules, not the reward, rule out a torque.
 """
 
 from __future__ import annotations

@@ -444,24 +444,6 @@ def test_grace25_trains_each_025_member_on_with_the_termination_grace():
         jax.tree.map(np.testing.assert_array_equal, params, source.params)
 
 
-@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-def test_exo_falls_is_exo_explore_with_only_falls_ending_an_episode():
-    """study.json's `exo_falls` (thirty-third session): `exo_explore` with the joint and lag rules held for
-    the whole episode (a grace of 33 s of its 33.3 s), so that only a fall ends one. The probe
-    (`results/study/exo_probe_cpu/`) found that a constant -20 N·m raised the reward a step but let the
-    joint tolerance end 8 of 8 episodes: this asks whether the rules, not the reward, keep the exo at zero."""
-    init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
-    (_, explore), (dirs, falls) = (_study_members(v, "unused", init, impl="jax", resume=False)
-                                   for v in ("exo_explore", "exo_falls"))
-    assert [d.name for d in dirs] == [f"exo_0.50_seed{s}" for s in range(3)]
-    for a, b in zip(explore, falls, strict=True):
-        assert b.env.exo and b.env.termination_grace == 33.0
-        assert b.env.episode_length * b.env.ctrl_dt > 33.0  # every step of an episode but the last 0.3 s
-        assert dataclasses.replace(b.env, termination_grace=0.0) == a.env
-        assert dataclasses.replace(b.ppo, num_timesteps=a.ppo.num_timesteps) == a.ppo
-        assert b.init_checkpoint == a.init_checkpoint
-
-
 # Stage 3: study.json's `exo` (results/NOTES.md, 2026-12-24, twenty-eighth and -ninth sessions; one
 # learning rate for both actors), `exo_kl` (thirtieth; a KL-adapted rate per actor) and `exo_explore`
 # (thirty-first; `exo_kl` with the exo's initial std 0.37), each from the alpha-0.5 members. `exo_kl` is the
