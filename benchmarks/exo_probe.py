@@ -13,6 +13,7 @@ rollout, falls, and the env's measured exo torque.
 
 `--grace S` holds the joint and lag rules for S s after each reset (`EnvConfig.termination_grace`; 33 s
 of a 33.3 s episode: only a fall ends one), to ask whether those rules, not the reward, rule out a torque.
+`--stochastic` samples the actions as training does, where the deterministic probe may flatter a torque.
 """
 
 from __future__ import annotations
@@ -63,9 +64,10 @@ def phase_of(state_obs):
 
 def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed: int = 0,
           impl: str = "jax", compiler_options=None, profile: str = "constant",
-          grace: float | None = None) -> list[dict]:
+          grace: float | None = None, stochastic: bool = False) -> list[dict]:
     """One row per torque (None: the exo actor's own command); `profile` "constant" holds it, "pushoff"
-    makes it the peak of `pushoff_torque`; `grace` (s) replaces the run's termination grace."""
+    makes it the peak of `pushoff_torque`; `grace` (s) replaces the run's termination grace;
+    `stochastic` samples the human's actions (and the exo's own) as in training."""
     if profile not in PROFILES:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
@@ -93,11 +95,12 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
     for torque in torques:
         (reward, exo, fell), alive = termination.policy_rollout(
             env, fixed, (net.params, jnp.float32(np.nan if torque is None else torque)), net.normalizer,
-            n_envs, n_steps, seed, False, record, schedule, compiler_options)
+            n_envs, n_steps, seed, stochastic, record, schedule, compiler_options)
         steps = alive.sum()
         rows.append({
             "checkpoint": str(checkpoint_path), "profile": "own" if torque is None else profile,
             "torque": torque, "n_envs": n_envs, "seconds": seconds, "grace": config.termination_grace,
+            "stochastic": stochastic,
             "reward_per_step": float((reward * alive).sum() / steps),
             "return": float((reward * alive).sum(axis=0).mean()),
             "falls": int((fell * alive).sum()), "ended": int((~alive[-1]).sum()),
@@ -119,11 +122,13 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--impl", choices=("jax", "warp"), default="jax")
     parser.add_argument("--grace", type=float, default=None,
                         help="termination grace, s after each reset (default: the run's own)")
+    parser.add_argument("--stochastic", action="store_true",
+                        help="sample the actors' actions as in training (default: their means)")
     args = parser.parse_args(argv)
     if args.n_envs < 1 or args.seconds <= 0:
         parser.error(f"--n-envs {args.n_envs} and --seconds {args.seconds}: both must be positive")
     rows = probe(args.checkpoint, [None, *parse_torques(args.torques)], args.n_envs, args.seconds, args.seed,
-                 args.impl, profile=args.profile, grace=args.grace)
+                 args.impl, profile=args.profile, grace=args.grace, stochastic=args.stochastic)
     for row in rows:
         print(json.dumps(row))
     sys.stdout.flush()

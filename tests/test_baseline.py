@@ -508,11 +508,12 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
             assert exo_rate == pytest.approx(1e-2) and human_rate < 1.2e-4 and critic_rate <= human_rate
 
 
-# Trained on from a stage-2 member without the exo (thirty-second session, H200, 180 iterations each):
-# `noexo50`, the twin of the exo runs at 0.5, and `grace25`, the 0.25 members under a termination grace.
+# Trained on from a stage-2 member without the exo (H200): `noexo50`, the twin of the exo runs at 0.5
+# (180 iterations in the thirty-second session, on to study.json's 320 in the thirty-third), and `grace25`,
+# the 0.25 members under a termination grace (180, thirty-second).
 STUDY_TWINS = {
-    "noexo50": (RESULTS / "noexo50", "weakness_0.50", 262, 0.0, (88, 90, 102)),
-    "grace25": (RESULTS / "study" / "grace25", "weakness_0.25", 1009, 2.0, (42, 42, 42)),
+    "noexo50": (RESULTS / "noexo50", "weakness_0.50", 262, 0.0, (88, 90, 102), 320),
+    "grace25": (RESULTS / "study" / "grace25", "weakness_0.25", 1009, 2.0, (42, 42, 42), 180),
 }
 
 
@@ -520,16 +521,18 @@ STUDY_TWINS = {
 def test_the_committed_runs_trained_on_from_stage_2_restore_and_study_json_resumes_them(variant):
     from mjx_gait import train, train_batched
 
-    folder, member_name, source_step, grace, floor = STUDY_TWINS[variant]
+    folder, member_name, source_step, grace, floor, latest = STUDY_TWINS[variant]
     if not folder.is_dir():
         pytest.skip(f"no committed {variant} runs")
     dirs, members = _study_members(variant, folder, init=str(STUDY_WEAKNESS / (member_name + "_seed{seed}")))
     assert sorted(d.name for d in folder.iterdir()) == [f"{member_name}_seed{s}" for s in range(3)]
     for d, member in zip(dirs, members, strict=True):
         assert train.check_run_dir(d, member, resume=True, overwrite=False)
-    assert train_batched._common_step(dirs) == 180
+    assert train_batched._common_step(dirs) == latest
     for seed, d in enumerate(dirs):
         stored = checkpoint.restore_networks(d)
+        assert (stored.metadata["iteration"], stored.metadata["env_steps"]) == (latest, latest * 2048 * 16)
+        assert len(checkpoint.read_progress(d)) == latest  # one row per iteration across the resume
         assert not stored.run_config.env.exo and stored.run_config.env.termination_grace == grace
         source_ckpt = f"{member_name}_seed{seed}/checkpoints/{source_step}"
         assert stored.run_config.init_checkpoint.endswith(source_ckpt)
