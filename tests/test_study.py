@@ -264,20 +264,28 @@ NOEXO_EVAL = RESULTS / "noexo50_eval_cpu"
 
 @pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and NOEXO_EVAL.is_dir()), reason="no committed evaluations")
 def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions():
-    """`evaluate --study results/noexo50 --condition trained` (32 envs x 20 s, CPU; thirty-second session):
-    the alpha-0.5 members trained 180 more iterations under `exo_explore`'s rules, without the exo. Against
-    it `exo_explore` (319 iterations) lowers |ankle SI| (5.75 to 2.4 %) and raises ankle r (0.975 to 0.985),
-    with an exo that gives -0.9 to -2.6 N·m on average, and 139 more iterations: not yet like with like."""
+    """`evaluate --study results/noexo50 --condition trained` (32 envs x 20 s, CPU; thirty-third session):
+    the alpha-0.5 members trained on for 320 iterations under `exo_explore`'s rules without the exo, as long
+    as `exo_explore` (319). Like with like, `exo_explore` lowers |ankle SI| (4.45 to 2.37 %; in 2 of 3 seeds)
+    and raises ankle r (0.979 to 0.985; in 3 of 3), with an exo that gives -0.9 to -2.6 N·m on average.
+    The seeds spread more than the gap (exo_explore's |SI| 0.1 to 5.3 %), so neither is shown yet."""
     runs, twin = _seed_means(NOEXO_EVAL, "alpha=0.50")
-    _, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    explore_runs, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
     assert [r["source"] for r in runs] == [f"results/noexo50/weakness_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
-    assert twin["abs_ankle_si"] == pytest.approx(5.75, abs=0.01)
-    assert twin["ankle_r"] == pytest.approx(0.975, abs=1e-3)
+    assert twin["abs_ankle_si"] == pytest.approx(4.45, abs=0.01)
+    assert twin["ankle_r"] == pytest.approx(0.979, abs=1e-3)
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(
         {Condition(0.5): twin, Condition(0.5, exo=True): explore})}
     assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
     assert checked["the exo at alpha 0.5 raises ankle r"] is True
+    per_seed = [[results_lib.direction_values(results_lib.ConditionResult.from_dict(r)) for r in rs]
+                for rs in (runs, explore_runs)]
+    lower = [e["abs_ankle_si"] < t["abs_ankle_si"] for t, e in zip(*per_seed, strict=True)]
+    higher = [e["ankle_r"] > t["ankle_r"] for t, e in zip(*per_seed, strict=True)]
+    assert lower == [True, True, False] and higher == [True, True, True]
+    # Seed 1 of the twin keeps every env up but walks at 0.38 m/s: the lag rule lets a slow policy go on.
+    np.testing.assert_allclose([t["speed"] for t in per_seed[0]], [1.23, 0.38, 1.29], atol=0.01)
 
 
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
