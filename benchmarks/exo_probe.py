@@ -14,17 +14,21 @@ rollout, falls, and the env's measured exo torque.
 `--grace S` holds the joint and lag rules for S s after each reset (`EnvConfig.termination_grace`; 33 s
 of a 33.3 s episode: only a fall ends one), to ask whether those rules, not the reward, rule out a torque.
 `--stochastic` samples the actions as training does, where the deterministic probe may flatter a torque.
+A checkpoint without an exo (stage 2's) is probed with the exo added and its human actor unchanged, as
+stage 3 starts from it: does assistance pay before the human has adapted to it?
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
 import numpy as np
 
 from benchmarks import termination
+from mjx_gait.env import GaitEnv
 
 PROFILES = ("constant", "pushoff")
 
@@ -62,11 +66,27 @@ def phase_of(state_obs):
     return (jnp.arctan2(state_obs[..., 64], state_obs[..., 63]) / (2 * jnp.pi)) % 1.0
 
 
+def with_exo(human_policy, env):
+    """A human-only checkpoint's `policy` (26 muscle actions) as a policy of the exo env `env`: the
+    muscles where `env.agent_actions` puts them, the exo at action 1 (0 N·m) for `probe` to replace."""
+    import jax.numpy as jnp
+
+    human, exo = env.agent_actions["human"], env.agent_actions["exo"]
+
+    def policy(params, normalizer, obs, key=None, deterministic=True):
+        muscles = human_policy(params, normalizer, obs, key, deterministic)
+        full = jnp.zeros((*muscles.shape[:-1], env.action_size), muscles.dtype)
+        return full.at[..., human].set(muscles).at[..., exo].set(1.0)
+
+    return policy
+
+
 def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed: int = 0,
           impl: str = "jax", compiler_options=None, profile: str = "constant",
           grace: float | None = None, stochastic: bool = False) -> list[dict]:
-    """One row per torque (None: the exo actor's own command); `profile` "constant" holds it, "pushoff"
-    makes it the peak of `pushoff_torque`; `grace` (s) replaces the run's termination grace;
+    """One row per torque (None: the exo actor's own command, skipped for a checkpoint without an exo, whose
+    human actor then walks with the exo added); `profile` "constant" holds it, "pushoff" makes it the peak
+    of `pushoff_torque`; `grace` (s) replaces the run's termination grace;
     `stochastic` samples the human's actions (and the exo's own) as in training."""
     if profile not in PROFILES:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
@@ -74,8 +94,12 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
 
     overrides = {} if grace is None else {"termination_grace": grace}
     net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl, **overrides)
-    if not config.exo:
-        raise SystemExit(f"--checkpoint {checkpoint_path}: its env has no exo (an exo stage's run is needed)")
+    human_only = not config.exo
+    if human_only:  # the human actor as stage 3 starts from it: the exo's mass and motor added
+        config = dataclasses.replace(config, exo=True)
+        env = GaitEnv(config)
+        policy = with_exo(policy, env)
+        torques = [t for t in torques if t is not None]  # no exo actor, no command of its own
     exo_index = int(env.agent_actions["exo"][0])
     n_steps = max(1, round(seconds / config.ctrl_dt))
 

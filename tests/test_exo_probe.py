@@ -20,10 +20,22 @@ def test_torques_parse_and_bad_ones_are_named():
         exo_probe.parse_torques("0,x")
 
 
-@pytest.mark.skipif(not (RESULTS / "baseline").is_dir(), reason="no committed baseline")
-def test_a_run_without_an_exo_is_refused_by_name():
-    with pytest.raises(SystemExit, match="its env has no exo"):
-        exo_probe.probe(RESULTS / "baseline", [0.0])
+def test_a_human_only_policy_drives_the_exo_env_with_the_exo_at_zero_torque():
+    from mjx_gait.env import make_env
+
+    env = make_env(exo=True)
+    muscles = jnp.linspace(-1.0, 1.0, 26).reshape(1, 26) * jnp.ones((3, 1))
+    seen = {}
+
+    def human(params, normalizer, obs, key=None, deterministic=True):
+        seen.update(params=params, deterministic=deterministic)
+        return muscles
+
+    action = exo_probe.with_exo(human, env)("p", None, {}, None, False)
+    assert action.shape == (3, env.action_size) == (3, 27)
+    np.testing.assert_array_equal(action[:, env.agent_actions["human"]], muscles)
+    np.testing.assert_array_equal(action[:, env.agent_actions["exo"]], 1.0)  # ctrl (1 - 1) / 2 = 0 N·m
+    assert seen == {"params": "p", "deterministic": False}
 
 
 EXO_KL = RESULTS / "study" / "exo_kl" / "exo_0.50_seed0"
