@@ -28,7 +28,6 @@ import sys
 import numpy as np
 
 from benchmarks import termination
-from mjx_gait.env import GaitEnv
 
 PROFILES = ("constant", "pushoff")
 
@@ -91,6 +90,8 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
     if profile not in PROFILES:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
+
+    from mjx_gait.env import GaitEnv
 
     overrides = {} if grace is None else {"termination_grace": grace}
     net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl, **overrides)
