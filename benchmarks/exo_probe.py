@@ -70,12 +70,14 @@ def with_exo(human_policy, env):
     muscles where `env.agent_actions` puts them, the exo at action 1 (0 N·m) for `probe` to replace."""
     import jax.numpy as jnp
 
-    human, exo = env.agent_actions["human"], env.agent_actions["exo"]
+    from mjx_gait import ppo
+
+    layout = ppo.agent_layout(env)
 
     def policy(params, normalizer, obs, key=None, deterministic=True):
         muscles = human_policy(params, normalizer, obs, key, deterministic)
-        full = jnp.zeros((*muscles.shape[:-1], env.action_size), muscles.dtype)
-        return full.at[..., human].set(muscles).at[..., exo].set(1.0)
+        exo = jnp.ones((*muscles.shape[:-1], layout["exo"].size), muscles.dtype)
+        return ppo.merge_actions({"human": muscles, "exo": exo}, layout, env.action_size)
 
     return policy
 
