@@ -207,10 +207,7 @@ def test_the_committed_study_evaluation_and_which_of_the_papers_directions_hold(
     # still compare mostly more training at alpha 0.5, not assistance.
     torque = [np.asarray(s["exo_torque_mean"], float) for s in seeds["alpha=0.50+exo"]]
     assert all(-3.0 < x.mean() < -1.5 and -12.0 < x.min() < -6.0 for x in torque)
-    values = {}
-    for label, runs in seeds.items():
-        each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
-        values[Condition.parse(label)] = {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+    values = {Condition.parse(label): _seed_means(STUDY_EVAL, label)[1] for label in seeds}
     checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(values)}
     assert checked == {
         "|ankle ROM SI| grows with weakness": True,  # 2.2, 3.3, 7.8, 9.8 %
@@ -234,12 +231,13 @@ EXPLORE_EVAL = RESULTS / "exo_explore_eval_cpu"
 
 
 def _seed_means(folder, label):
-    """A committed evaluation's runs of `label` (seeds.json) and the mean over them of each direction."""
+    """A committed evaluation's runs of `label` (seeds.json), the mean over them of each direction, and
+    each run's own."""
     import json
 
     runs = json.loads((folder / "seeds.json").read_text())[label]
     each = [results_lib.direction_values(results_lib.ConditionResult.from_dict(s)) for s in runs]
-    return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}
+    return runs, {k: float(np.mean([e[k] for e in each])) for k in each[0]}, each
 
 
 @pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and STUDY_EVAL.is_dir()), reason="no committed evaluations")
@@ -248,8 +246,8 @@ def test_exo_explore_meets_both_exo_directions_while_giving_almost_no_torque():
     study's unassisted alpha 0.5 (results/NOTES.md, 2026-12-25): the exo directions hold, but its actor
     gives -0.9 to -2.6 N·m on average, so the rows differ mostly by 319 more iterations at alpha 0.5, which
     study.json's `noexo50` is there to measure."""
-    runs, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
-    _, half = _seed_means(STUDY_EVAL, "alpha=0.50")
+    runs, explore, _ = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    _, half, _ = _seed_means(STUDY_EVAL, "alpha=0.50")
     assert [r["source"] for r in runs] == [f"results/exo_explore/exo_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert explore["abs_ankle_si"] == pytest.approx(2.37, abs=0.01) and half["abs_ankle_si"] > 7.8
@@ -269,8 +267,8 @@ def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions(
     as `exo_explore` (319). Like with like, `exo_explore` lowers |ankle SI| (4.45 to 2.37 %; in 2 of 3 seeds)
     and raises ankle r (0.979 to 0.985; in 3 of 3), with an exo that gives -0.9 to -2.6 N·m on average.
     The seeds spread more than the gap (exo_explore's |SI| 0.1 to 5.3 %), so neither is shown yet."""
-    runs, twin = _seed_means(NOEXO_EVAL, "alpha=0.50")
-    explore_runs, explore = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
+    runs, twin, twin_seeds = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    _, explore, explore_seeds = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
     assert [r["source"] for r in runs] == [f"results/noexo50/weakness_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert twin["abs_ankle_si"] == pytest.approx(4.45, abs=0.01)
@@ -279,13 +277,12 @@ def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions(
         {Condition(0.5): twin, Condition(0.5, exo=True): explore})}
     assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
     assert checked["the exo at alpha 0.5 raises ankle r"] is True
-    per_seed = [[results_lib.direction_values(results_lib.ConditionResult.from_dict(r)) for r in rs]
-                for rs in (runs, explore_runs)]
-    lower = [e["abs_ankle_si"] < t["abs_ankle_si"] for t, e in zip(*per_seed, strict=True)]
-    higher = [e["ankle_r"] > t["ankle_r"] for t, e in zip(*per_seed, strict=True)]
+    pairs = list(zip(twin_seeds, explore_seeds, strict=True))
+    lower = [e["abs_ankle_si"] < t["abs_ankle_si"] for t, e in pairs]
+    higher = [e["ankle_r"] > t["ankle_r"] for t, e in pairs]
     assert lower == [True, True, False] and higher == [True, True, True]
     # Seed 1 of the twin keeps every env up but walks at 0.38 m/s: the lag rule lets a slow policy go on.
-    np.testing.assert_allclose([t["speed"] for t in per_seed[0]], [1.23, 0.38, 1.29], atol=0.01)
+    np.testing.assert_allclose([t["speed"] for t in twin_seeds], [1.23, 0.38, 1.29], atol=0.01)
 
 
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
