@@ -1,10 +1,10 @@
 """Does the paper's reward pay for assistance? A checkpoint of the exo stage rolled out with its human actor
 (deterministic) and the exo's command replaced by a fixed plantarflexion torque, against the exo
 actor's own command: constant, or (`--profile pushoff`) a raised-cosine burst over late stance whose
-peak is the given torque (`pushoff_torque`). `termination.policy_rollout` compiles once per torque
-(about a minute each on 2 CPU cores). Prints one JSON line per torque:
-mean reward per control step over the steps still in the env's own episode, the episode return over the
-rollout, falls, and the env's measured exo torque.
+peak is the given torque (`env.pushoff_torque`, the profile of `EnvConfig.assist_peak`).
+`termination.policy_rollout` compiles once per torque (about a minute each on 2 CPU cores). Prints one
+JSON line per torque: mean reward per control step over the steps still in the env's own episode, the
+episode return over the rollout, falls, and the env's measured exo torque.
 
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --torques 0,-10,-20,-30
     python -m benchmarks.exo_probe --checkpoint results/study/exo_kl/exo_0.50_seed0 --profile pushoff \
@@ -43,21 +43,6 @@ def parse_torques(text: str) -> list[float]:
     return values
 
 
-# Push-off: phase 0 is right heel strike (reference.py); the normative right foot-off is at 59 +- 2 % of
-# the cycle (Schwartz et al. 2008, Free bin: ../shared/data/normative/README.md) and the ankle's
-# plantarflexion moment and power peak in the late stance before it. The burst spans 35-65 %.
-PUSHOFF_CENTER = 0.5
-PUSHOFF_HALF_WIDTH = 0.15
-
-
-def pushoff_torque(phase, peak, center: float = PUSHOFF_CENTER, half_width: float = PUSHOFF_HALF_WIDTH,
-                   xp=np):
-    """`peak` x a raised cosine of the gait phase: `peak` at `center`, 0 from `center` +- `half_width` on
-    (phases wrap at 1). `xp`: numpy or jax.numpy."""
-    d = (phase - center + 0.5) % 1.0 - 0.5
-    return peak * xp.where(xp.abs(d) < half_width, 0.5 * (1.0 + xp.cos(xp.pi * d / half_width)), 0.0)
-
-
 def phase_of(state_obs):
     """The gait phase in [0, 1) from the observation's cos, sin of 2 pi phase (`obs["state"][63:65]`)."""
     import jax.numpy as jnp
@@ -87,13 +72,13 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
           grace: float | None = None, stochastic: bool = False) -> list[dict]:
     """One row per torque (None: the exo actor's own command, skipped for a checkpoint without an exo, whose
     human actor then walks with the exo added); `profile` "constant" holds it, "pushoff" makes it the peak
-    of `pushoff_torque`; `grace` (s) replaces the run's termination grace;
+    of `env.pushoff_torque`; `grace` (s) replaces the run's termination grace;
     `stochastic` samples the human's actions (and the exo's own) as in training."""
     if profile not in PROFILES:
         raise SystemExit(f"--profile {profile!r}: choose one of {', '.join(PROFILES)}")
     import jax.numpy as jnp
 
-    from mjx_gait.env import GaitEnv
+    from mjx_gait.env import GaitEnv, pushoff_torque
 
     overrides = {} if grace is None else {"termination_grace": grace}
     net, config, env, policy, schedule = termination.checkpoint_policy(checkpoint_path, impl, **overrides)
@@ -111,7 +96,7 @@ def probe(checkpoint_path, torques, n_envs: int = 8, seconds: float = 5.0, seed:
         action = policy(params[0], normalizer, obs, key, deterministic)
         torque = params[1]
         if profile == "pushoff":
-            torque = pushoff_torque(phase_of(obs["state"]), torque, xp=jnp)
+            torque = pushoff_torque(phase_of(obs["state"]), torque)
         exo = 1.0 + 2.0 * torque / 100.0
         return jnp.where(jnp.isnan(params[1]), action, action.at[..., exo_index].set(exo))
 

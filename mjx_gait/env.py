@@ -67,6 +67,20 @@ STATE_SEGMENTS = (
 )
 TERMINATIONS = ("rms", "any")
 
+# Push-off: phase 0 is right heel strike (reference.py); the normative right foot-off is at 59 +- 2 % of
+# the cycle (Schwartz et al. 2008, Free bin: ../shared/data/normative/README.md) and the ankle's
+# plantarflexion moment and power peak in the late stance before it. The burst spans 35-65 %.
+PUSHOFF_CENTER = 0.5
+PUSHOFF_HALF_WIDTH = 0.15
+
+
+def pushoff_torque(phase, peak, center: float = PUSHOFF_CENTER, half_width: float = PUSHOFF_HALF_WIDTH,
+                   xp=jnp):
+    """`peak` x a raised cosine of the gait phase: `peak` at `center`, 0 from `center` +- `half_width` on
+    (phases wrap at 1). `xp`: jax.numpy or numpy."""
+    d = (phase - center + 0.5) % 1.0 - 0.5
+    return peak * xp.where(xp.abs(d) < half_width, 0.5 * (1.0 + xp.cos(xp.pi * d / half_width)), 0.0)
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -108,6 +122,17 @@ class EnvConfig:
     A reset starts on the reference with activations at 0, and a policy may need a moment to catch up;
     ended by those rules there, such episodes never teach it to (the 0.25 policies' falls in evaluation,
     `benchmarks.startup`). 0 (off) is the paper's rule."""
+    assist_peak: float = 0.0
+    """Training only, with `exo`: an imposed push-off (N·m, < 0) added to the exo actor's command, at this
+    peak at 50 % of the gait cycle (`pushoff_torque`), held for the run's first `assist_hold` env steps and
+    then faded linearly to nothing over `assist_fade`; evaluation never applies it. A human fitted to its
+    weakness without help loses return under any push (`benchmarks.exo_probe`), so an exo that starts at
+    zero torque is never paid for assisting; under an imposed push the human learns to use it, and as it
+    fades the exo actor is paid for giving it back. Beyond the paper's method. 0 (off) is the paper's."""
+    assist_hold: int = 0
+    """Env steps of the run at the full `assist_peak` before the fade."""
+    assist_fade: int = 0
+    """Env steps over which `assist_peak` fades to 0 after `assist_hold` (>= 1 with an assist)."""
     termination: str = "rms"
     """How `max_joint_error` reads the 10 leg-joint errors: "rms" (their RMS) or "any" (the largest
     one, as MyoAssist's walking env ends an episode when any tracked joint is off by more than 0.6)."""
@@ -193,6 +218,7 @@ class EnvConfig:
                 f"termination_grace must be in [0, {self.episode_length * self.ctrl_dt:g}) s (the episode's "
                 f"length), got {self.termination_grace!r}"
             )
+        self._check_assist()
         if self.max_pelvis_lag is not None and not self.max_pelvis_lag > 0:
             raise ValueError(f"max_pelvis_lag must be > 0 m or null (off), got {self.max_pelvis_lag!r}")
         if self.min_pelvis_height < 0 or self.max_joint_error <= 0:
@@ -200,6 +226,27 @@ class EnvConfig:
                 f"min_pelvis_height must be >= 0 and max_joint_error > 0, got "
                 f"{self.min_pelvis_height!r}, {self.max_joint_error!r}"
             )
+
+    def _check_assist(self):
+        def count(name, low):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= low):
+                raise ValueError(f"{name} must be an integer >= {low} env steps, got {value!r}")
+
+        if self.assist_peak == 0:
+            given = [f"{n}={getattr(self, n)!r}" for n in ("assist_hold", "assist_fade") if getattr(self, n)]
+            if given:
+                raise ValueError(f"{' and '.join(given)} need{'' if len(given) > 1 else 's'} an assist_peak "
+                                 f"(N·m, < 0); without one assist_hold and assist_fade must be 0")
+            return
+        peak = model_lib.EXO_PEAK_TORQUE
+        if isinstance(self.assist_peak, bool) or not -peak <= self.assist_peak < 0:
+            raise ValueError(f"assist_peak must be in [-{peak:g}, 0) N·m (plantarflexion; 0 is off), got "
+                             f"{self.assist_peak!r}")
+        if not self.exo:
+            raise ValueError(f"assist_peak={self.assist_peak!r} is a push of the exo; it needs exo=True")
+        count("assist_hold", 0)
+        count("assist_fade", 1)
 
     @property
     def alpha_value(self) -> float | dict[str, float]:
@@ -415,24 +462,34 @@ class GaitEnv(Env):
 
     def training_schedule(self, env_steps: jax.Array) -> dict[str, jax.Array]:
         """Info entries that training sets before each rollout, after `env_steps` env steps of the run
-        (`ppo.make_ppo`): the curriculum's joint-error tolerance, or nothing without one."""
+        (`ppo.make_ppo`): a linear curriculum's joint-error tolerance and the imposed push's weight
+        (`assist_peak`), where the config has them."""
         cfg = self.config
-        if cfg.max_joint_error_start is None or cfg.curriculum_min_length is not None:
-            return {}
-        done = jnp.clip(jnp.asarray(env_steps, jnp.float32) / cfg.curriculum_steps, 0.0, 1.0)
-        limit = cfg.max_joint_error_start + (cfg.max_joint_error - cfg.max_joint_error_start) * done
-        return {"max_joint_error": limit.astype(jnp.float32)}
+        steps = jnp.asarray(env_steps, jnp.float32)
+        out = {}
+        if cfg.max_joint_error_start is not None and cfg.curriculum_min_length is None:
+            done = jnp.clip(steps / cfg.curriculum_steps, 0.0, 1.0)
+            limit = cfg.max_joint_error_start + (cfg.max_joint_error - cfg.max_joint_error_start) * done
+            out["max_joint_error"] = limit.astype(jnp.float32)
+        if cfg.assist_peak:
+            faded = jnp.clip((steps - cfg.assist_hold) / cfg.assist_fade, 0.0, 1.0)
+            out["assist"] = (1.0 - faded).astype(jnp.float32)
+        return out
 
     @property
     def schedule_start(self) -> dict[str, float]:
         """The info entries a curriculum moves in training, as a fresh env holds them: the final
         tolerance (what evaluation applies) for a linear curriculum, whose values PPO sets before each
-        rollout, and the start for an adaptive one, which PPO moves after each. Checkpoints record them."""
+        rollout, and the start for an adaptive one, which PPO moves after each; the imposed push's weight
+        at 0. Checkpoints record them."""
         cfg = self.config
-        if cfg.max_joint_error_start is None:
-            return {}
-        adaptive = cfg.curriculum_min_length is not None
-        return {"max_joint_error": cfg.max_joint_error_start if adaptive else cfg.max_joint_error}
+        out = {}
+        if cfg.max_joint_error_start is not None:
+            adaptive = cfg.curriculum_min_length is not None
+            out["max_joint_error"] = cfg.max_joint_error_start if adaptive else cfg.max_joint_error
+        if cfg.assist_peak:
+            out["assist"] = 0.0  # evaluation: no imposed push
+        return out
 
     def adapt_schedule(
         self, info: dict, termination_rate: jax.Array, env_steps: int
@@ -450,13 +507,28 @@ class GaitEnv(Env):
         return {"max_joint_error": limit.astype(jnp.float32)}
 
     def step(self, state: State, action: jax.Array) -> State:
+        action = self.assisted(state, action)
         data, nan, _ = self._advance(state.pipeline_state, action, record=False)
         return self._finish(state, data, action, nan)
 
     def step_with_trace(self, state: State, action: jax.Array) -> tuple[State, Trace]:
         """`step`, plus physics-rate samples for the gait metrics (evaluation)."""
+        action = self.assisted(state, action)
         data, nan, trace = self._advance(state.pipeline_state, action, record=True)
         return self._finish(state, data, action, nan), trace
+
+    def assisted(self, state: State, action: jax.Array) -> jax.Array:
+        """`action` with the imposed push (`assist_peak` x the weight in `state.info["assist"]`, the
+        push-off profile at the phase the control step starts from) added to the exo's command, clipped
+        to its range; unchanged without an assist. The exo command then observed is this sum."""
+        if not self.config.assist_peak:
+            return action
+        phase = self.phase(state.pipeline_state)
+        push = state.info["assist"] * pushoff_torque(phase, self.config.assist_peak)
+        i = self._agent_actions["exo"][0]
+        # ctrl = (a - 1) / 2 and torque = ctrl x gear, so a torque t moves the action by 2 t / gear.
+        exo = jnp.clip(action[i], -1.0, 1.0) + 2.0 * push / model_lib.EXO_PEAK_TORQUE
+        return action.at[i].set(jnp.clip(exo, -1.0, 1.0).astype(action.dtype))
 
     # Internals.
     def _ctrl(self, action: jax.Array) -> jax.Array:

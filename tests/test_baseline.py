@@ -358,7 +358,7 @@ def test_the_committed_alpha_1_control_restores_and_study_json_resumes_it():
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-@pytest.mark.parametrize("variant", ["exo", "exo_kl", "exo_explore", "exo_effort"])
+@pytest.mark.parametrize("variant", ["exo", "exo_kl", "exo_explore", "exo_effort", "exo_assist"])
 def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(variant):
     """study.json's `exo`: seed k of stage 3 from seed k of the committed alpha-0.5 members
     (/tmp/init/weakness: a copy of results/study/weakness), its human actor copied, the exo actor new and
@@ -387,7 +387,7 @@ def test_the_exo_variant_starts_stage_3_from_each_seeds_alpha_half_member(varian
         assert "exo" not in params  # newly initialized by the run
     # The fresh exo actor: the walk preset's, about -4 N·m on average (tests/test_ppo.py derives it).
     net = members[0].ppo.network
-    std = -1.0 if variant in ("exo_explore", "exo_effort") else -2.0
+    std = -1.0 if variant in ("exo_explore", "exo_effort", "exo_assist") else -2.0
     assert net.initial_mean == {"exo": 0.95} and net.agent_log_std_init == {"exo": std}
     assert net.log_std_init == -1.0  # the human's, as in every other stage
 
@@ -418,6 +418,22 @@ def test_each_stage_3_variant_has_a_twin_without_the_exo(variant, twin, effort):
         params, _ = train._transfer(b, GaitEnv(b.env), lambda message: None)
         source = checkpoint.restore_networks(STUDY_WEAKNESS / f"weakness_0.50_seed{seed}")
         jax.tree.map(np.testing.assert_array_equal, params["human"], source.params["human"])
+
+
+@pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
+def test_exo_assist_is_exo_explore_under_an_imposed_push_that_fades():
+    """study.json's `exo_assist` (thirty-fourth session): `exo_explore` with a -20 N·m push-off imposed on
+    the exo's command for its first 2,097,152 env steps (64 iterations), faded out over the next 4,194,304
+    (128), then 128 iterations on the exo actor's own: the same length as `exo_explore` and `noexo50`,
+    which stay its twins."""
+    init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
+    (_, explore), (_, assist) = (_study_members(v, "unused", init, impl="jax", resume=False)
+                                 for v in ("exo_explore", "exo_assist"))
+    for a, b in zip(explore, assist, strict=True):
+        assert (b.env.assist_peak, b.env.assist_hold, b.env.assist_fade) == (-20.0, 64 * 32768, 128 * 32768)
+        assert dataclasses.replace(b.env, assist_peak=0.0, assist_hold=0, assist_fade=0) == a.env
+        assert dataclasses.replace(b, env=a.env) == a
+        assert b.ppo.num_timesteps == 320 * 32768 == 10485760
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")

@@ -235,6 +235,91 @@ def test_adaptive_curriculum_tightens_while_episodes_stay_long_and_loosens_when_
         dataclasses.replace(cur.config, max_joint_error_start=None, curriculum_steps=0)
 
 
+def test_the_pushoff_burst_peaks_at_half_the_cycle_and_is_zero_outside_35_to_65_percent():
+    phase = np.array([0.5, 0.35, 0.65, 0.425, 0.575, 0.2, 0.9, 0.0, 0.999])
+    np.testing.assert_allclose(env_lib.pushoff_torque(phase, -20.0, xp=np),
+                               [-20.0, 0.0, 0.0, -10.0, -10.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    # A burst across heel strike wraps: centered at 0.95, phase 0.02 is 0.07 past it.
+    wrapped = env_lib.pushoff_torque(np.array([0.02, 0.88]), -1.0, center=0.95, half_width=0.1, xp=np)
+    np.testing.assert_allclose(wrapped, -0.5 * (1 + np.cos(np.pi * 0.7)) * np.ones(2), atol=1e-12)
+    # The same numbers under jax.numpy, as the env computes them.
+    np.testing.assert_allclose(env_lib.pushoff_torque(jnp.asarray(phase), -20.0),
+                               env_lib.pushoff_torque(phase, -20.0, xp=np), atol=1e-5)
+
+
+def _assist_env(exo_env, **options):
+    env = copy.copy(exo_env)
+    env.config = dataclasses.replace(exo_env.config, **options)
+    return env
+
+
+def test_the_imposed_push_is_held_then_fades_and_evaluation_never_applies_it(exo_env):
+    env = _assist_env(exo_env, assist_peak=-20.0, assist_hold=1000, assist_fade=2000)
+    for steps, weight in ((0, 1.0), (1000, 1.0), (2000, 0.5), (2500, 0.25), (3000, 0.0), (9000, 0.0)):
+        assert float(env.training_schedule(jnp.asarray(steps))["assist"]) == pytest.approx(weight)
+    assert env.schedule_start == {"assist": 0.0}  # a fresh env (evaluation) pushes nothing
+    assert jax.eval_shape(env.reset, jax.random.PRNGKey(0)).info["assist"].shape == ()
+    # Beside a linear curriculum both are set before a rollout; beside an adaptive one, the push alone.
+    linear = _assist_env(env, max_joint_error=0.5, max_joint_error_start=1.0, curriculum_steps=1000)
+    assert sorted(linear.training_schedule(jnp.asarray(500))) == ["assist", "max_joint_error"]
+    adaptive = _assist_env(linear, curriculum_min_length=50)
+    assert list(adaptive.training_schedule(jnp.asarray(500))) == ["assist"]
+    assert adaptive.schedule_start == {"max_joint_error": 1.0, "assist": 0.0}
+    assert exo_env.training_schedule(jnp.asarray(500)) == {} and exo_env.schedule_start == {}
+
+
+def test_the_imposed_push_moves_the_exo_command_by_its_torque(exo_env, exo_env_fns):
+    reset, step = exo_env_fns
+    env = _assist_env(exo_env, assist_peak=-20.0, assist_fade=100)
+    s = reset(jax.random.PRNGKey(3))
+    period = env.cycle_time  # s
+
+    def at(phase, weight, exo_action):
+        state = s.replace(pipeline_state=s.pipeline_state.replace(time=jnp.asarray(phase * period)),
+                          info={**s.info, "assist": jnp.asarray(weight, jnp.float32)})
+        action = jnp.linspace(-0.5, 0.5, 27).at[26].set(exo_action)
+        out = env.assisted(state, action)
+        np.testing.assert_array_equal(out[:26], action[:26])  # the muscles are untouched
+        return float(out[26])
+
+    # ctrl = (a - 1) / 2 and 100 N·m at ctrl -1: a push of t N·m lowers the exo action by t / 50.
+    assert at(0.5, 1.0, 1.0) == pytest.approx(0.6, abs=1e-5)  # -20 N·m at the burst's peak
+    assert at(0.425, 0.5, 1.0) == pytest.approx(0.9, abs=1e-5)  # half the peak, half the weight: -5
+    assert at(0.5, 1.0, -0.5) == pytest.approx(-0.9, abs=1e-5)  # added to the actor's own -75 N·m
+    assert at(0.5, 1.0, -0.9) == -1.0  # clipped at the motor's -100 N·m
+    assert at(0.2, 1.0, 1.0) == 1.0 and at(0.5, 0.0, 1.0) == 1.0  # outside the burst; faded out
+    assert at(0.5, 0.0, 3.0) == 1.0  # the actor's own command clipped to its range as the env does
+
+    # step and step_with_trace hand the physics the pushed action (`_advance`, `_finish` recorded).
+    seen = []
+    env._advance = lambda data, action, record: (seen.append(action) or (data, jnp.array(False), None))
+    env._finish = lambda state, data, action, nan: seen.append(action) or state
+    state = s.replace(pipeline_state=s.pipeline_state.replace(time=jnp.asarray(0.5 * period)),
+                      info={**s.info, "assist": jnp.asarray(1.0, jnp.float32)})
+    env.step(state, jnp.ones(27))
+    env.step_with_trace(state, jnp.ones(27))
+    assert [round(float(a[26]), 5) for a in seen] == [0.6] * 4
+    # And that action is -20 N·m at the ankle through the actuator, and the exo command the critic sees.
+    out = step(s, jnp.zeros(27).at[26].set(0.6))
+    assert float(out.metrics["exo_torque"]) == pytest.approx(-20.0, abs=1e-3)
+    assert float(out.obs["critic"][-1]) == pytest.approx(-0.2, abs=1e-6)
+
+
+def test_assist_options_name_the_bad_value():
+    base = env_lib.EnvConfig(exo=True)
+    for options, message in (
+        ({"exo": False, "assist_peak": -20.0, "assist_fade": 10}, r"assist_peak=-20.0 .* needs exo=True"),
+        ({"assist_peak": 5.0, "assist_fade": 10}, r"assist_peak must be in \[-100, 0\) N·m .* got 5.0"),
+        ({"assist_peak": -150.0, "assist_fade": 10}, r"got -150.0"),
+        ({"assist_peak": -20.0}, r"assist_fade must be an integer >= 1 env steps, got 0"),
+        ({"assist_peak": -20.0, "assist_fade": 10, "assist_hold": -1}, r"assist_hold must be .* >= 0.*-1"),
+        ({"assist_peak": -20.0, "assist_fade": 2.5}, r"assist_fade must be an integer >= 1 .* got 2.5"),
+        ({"assist_hold": 100}, r"assist_hold=100 needs an assist_peak"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            dataclasses.replace(base, **options)
+
+
 def test_a_substep_that_turns_non_finite_never_feeds_the_next(exo_env, exo_env_fns, monkeypatch,
                                                               quick_compile):
     """A fault planted inside env 0's control step (substep 11 of 40 returns NaN velocities): no substep

@@ -53,18 +53,6 @@ def test_the_grace_replaces_the_runs_own_and_a_bad_one_is_named():
         exo_probe.probe(EXO_KL, [0.0], grace=40.0)
 
 
-def test_the_pushoff_burst_peaks_at_half_the_cycle_and_is_zero_outside_35_to_65_percent():
-    phase = np.array([0.5, 0.35, 0.65, 0.425, 0.575, 0.2, 0.9, 0.0, 0.999])
-    np.testing.assert_allclose(exo_probe.pushoff_torque(phase, -20.0),
-                               [-20.0, 0.0, 0.0, -10.0, -10.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
-    # A burst across heel strike wraps: centered at 0.95, phase 0.02 is 0.07 past it.
-    wrapped = exo_probe.pushoff_torque(np.array([0.02, 0.88]), -1.0, center=0.95, half_width=0.1)
-    np.testing.assert_allclose(wrapped, -0.5 * (1 + np.cos(np.pi * 0.7)) * np.ones(2), atol=1e-12)
-    # The same numbers under jax.numpy, as the rollout computes them.
-    np.testing.assert_allclose(exo_probe.pushoff_torque(jnp.asarray(phase), -20.0, xp=jnp),
-                               exo_probe.pushoff_torque(phase, -20.0), atol=1e-5)
-
-
 def test_the_phase_is_read_back_from_the_observations_cos_and_sin():
     phase = np.array([0.0, 0.1, 0.5, 0.75, 0.999])
     obs = np.zeros((len(phase), 65), np.float32)
