@@ -391,8 +391,11 @@ def test_committed_sweep_variants_build_their_configs(path):
     assert variants and all(isinstance(v, list) for v in variants.values())
     for name, argv in variants.items():
         args = _cli.train_parser().parse_args([*argv, "--output-dir", "unused"])
-        ppo_config = train._ppo_config(args, steps=None)
-        run = train._make_run_config(args, ppo_config, "baseline", 1.0, False, args.init_checkpoint)
+        alpha, exo = train.STAGE_DEFAULTS[args.stage]  # the variant's own stage (the exo's needs exo=True)
+        alpha = (args.alphas or [alpha if args.alpha is None else args.alpha])[0]
+        exo = exo if args.exo is None else args.exo
+        ppo_config = train._ppo_config(args, steps=args.steps)
+        run = train._make_run_config(args, ppo_config, args.stage, alpha, exo, args.init_checkpoint)
         for section, overrides in ((run.env, args.env), (run.ppo, args.ppo)):
             for field, value in overrides:  # dotted names (reward.qpos) reach nested configs
                 got = functools.reduce(getattr, field.split("."), section)

@@ -69,6 +69,7 @@ def test_old_layout_is_read_with_identical_values(old):
     defaults["ppo.kl_per_agent"] = False
     defaults["env.reward.effort"] = 0.0
     defaults["env.termination_grace"] = 0.0
+    defaults.update({"env.assist_peak": 0.0, "env.assist_hold": 0, "env.assist_fade": 0})
     assert added <= set(defaults) and all(flat[name] == defaults[name] for name in added)
     # Today's layout passes through unchanged and round-trips.
     assert config.migrate(new) == new
@@ -121,6 +122,9 @@ def test_migration_refuses_what_no_run_can_have_written(old):
     requested = config.run_config_from_dict(old)
     lag = requested.env.max_pelvis_lag
     assert config.resume_differences(broken, requested) == [
+        "env.assist_fade: stored (absent), requested 0",
+        "env.assist_hold: stored (absent), requested 0",
+        "env.assist_peak: stored (absent), requested 0.0",
         "env.curriculum_min_length: stored (absent), requested None",
         "env.curriculum_steps: stored (absent), requested 0",
         "env.max_joint_error_start: stored (absent), requested None",
