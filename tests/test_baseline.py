@@ -469,6 +469,7 @@ STUDY_STAGE_3 = {
     "exo_kl": (RESULTS / "study" / "exo_kl", 252),
     "exo_explore": (RESULTS / "exo_explore", 319),
     "exo_effort": (RESULTS / "exo_effort", 178),  # thirty-second session, H200
+    "exo_assist": (RESULTS / "exo_assist", 320),  # thirty-fourth session, H100
 }
 
 
@@ -517,6 +518,16 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
             assert rows[0]["action_std/exo"] > 0.34 and rows[-1]["action_std/exo"] < 0.13
             if variant == "exo_effort":  # -dt x mean a^2 (unweighted) over the last five iterations
                 assert all(-0.0111 < r["env/reward/effort"] < -0.0105 for r in rows[-5:])
+        elif variant == "exo_assist":
+            # The -20 N·m push-off (-3 N·m over the cycle) at full weight for iterations 1-65 (env steps
+            # before 2,097,152), faded linearly to none at iteration 193 (6,291,456); the env's exo torque
+            # (push plus actor) -11.6 to -11.9 N·m at the first iteration, -3.0 to -4.2 over the last five.
+            weight = [r["schedule/assist"] for r in rows]
+            assert weight[:65] == [1.0] * 65 and weight[192:] == [0.0] * (latest - 192)
+            steps = np.array([r["iteration"] - 1 for r in rows[65:192]]) * 2048 * 16
+            np.testing.assert_allclose(weight[65:192], 1 - (steps - 2097152) / 4194304, atol=1e-6)
+            assert stored.metadata["schedule"]["assist"] == 0.0
+            assert first < -9.0 and all(-4.5 < t < -2.8 for t in torque)
         else:
             assert all(-4.0 < t < -3.0 for t in torque) and np.mean(torque) > first + 0.15
             # Its own rate: at the 1e-2 cap in the checkpoint, where the human's is at most 1.2e-4.
