@@ -285,6 +285,34 @@ def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions(
     np.testing.assert_allclose([t["speed"] for t in twin_seeds], [1.23, 0.38, 1.29], atol=0.01)
 
 
+ASSIST_EVAL = RESULTS / "exo_assist_eval_cpu"
+
+
+@pytest.mark.skipif(not (ASSIST_EVAL.is_dir() and NOEXO_EVAL.is_dir()), reason="no committed evaluations")
+def test_after_the_imposed_push_fades_the_exo_gives_as_little_as_without_it():
+    """`evaluate --study results/exo_assist --condition trained` (32 envs x 20 s, CPU; thirty-fourth
+    session): `exo_explore` under a -20 N·m push-off held for 64 iterations and faded over 128. Against its
+    twin `noexo50` both exo directions hold (|ankle SI| 4.45 to 2.41 %, lower in 3 of 3 seeds; ankle r 0.979
+    to 0.984, higher in 2 of 3), but the deterministic exo gives -1.1 to -2.3 N·m on average, as
+    `exo_explore`'s (-0.9 to -2.6): the push did not teach it to assist."""
+    runs, assist, assist_seeds = _seed_means(ASSIST_EVAL, "alpha=0.50+exo")
+    _, twin, twin_seeds = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    assert [r["source"] for r in runs] == [f"results/exo_assist/exo_0.50_seed{s}" for s in range(3)]
+    assert [r["n_fallen"] for r in runs] == [0, 0, 0]
+    assert assist["abs_ankle_si"] == pytest.approx(2.41, abs=0.01)
+    assert assist["ankle_r"] == pytest.approx(0.984, abs=1e-3)
+    checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(
+        {Condition(0.5): twin, Condition(0.5, exo=True): assist})}
+    assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
+    assert checked["the exo at alpha 0.5 raises ankle r"] is True
+    pairs = list(zip(twin_seeds, assist_seeds, strict=True))
+    assert [a["abs_ankle_si"] < t["abs_ankle_si"] for t, a in pairs] == [True, True, True]
+    assert [a["ankle_r"] > t["ankle_r"] for t, a in pairs] == [False, True, True]
+    torque = [np.asarray(r["exo_torque_mean"], float) for r in runs]
+    np.testing.assert_allclose([x.mean() for x in torque], [-2.27, -1.05, -1.72], atol=0.01)
+    np.testing.assert_allclose([x.min() for x in torque], [-10.24, -4.82, -9.75], atol=0.01)
+
+
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
     import json
 
