@@ -421,14 +421,18 @@ def test_each_stage_3_variant_has_a_twin_without_the_exo(variant, twin, effort):
 
 
 @pytest.mark.skipif(not STUDY_WEAKNESS.is_dir(), reason="no committed stage-2 runs")
-def test_exo_assist_is_exo_explore_under_an_imposed_push_that_fades():
+@pytest.mark.parametrize("plain,variant,twin", [("exo_explore", "exo_assist", "noexo50"),
+                                                ("exo_effort", "exo_assist_effort", "effort50")])
+def test_exo_assist_is_exo_explore_under_an_imposed_push_that_fades(plain, variant, twin):
     """study.json's `exo_assist` (thirty-fourth session): `exo_explore` with a -20 N·m push-off imposed on
     the exo's command for its first 2,097,152 env steps (64 iterations), faded out over the next 4,194,304
     (128), then 128 iterations on the exo actor's own: the same length as `exo_explore` and `noexo50`,
-    which stay its twins."""
+    which stay its twins. `exo_assist_effort` is the same push on `exo_effort` (the reward plus MyoAssist's
+    activation penalty), with `effort50` its twin: assist x effort, each cell 320 iterations."""
     init = str(STUDY_WEAKNESS / "weakness_0.50_seed{seed}")
-    (_, explore), (_, assist) = (_study_members(v, "unused", init, impl="jax", resume=False)
-                                 for v in ("exo_explore", "exo_assist"))
+    (_, explore), (_, assist), (_, without) = (_study_members(v, "unused", init, impl="jax", resume=False)
+                                               for v in (plain, variant, twin))
+    assert {m.ppo.num_timesteps for m in without} == {10485760}
     for a, b in zip(explore, assist, strict=True):
         assert (b.env.assist_peak, b.env.assist_hold, b.env.assist_fade) == (-20.0, 64 * 32768, 128 * 32768)
         assert dataclasses.replace(b.env, assist_peak=0.0, assist_hold=0, assist_fade=0) == a.env
