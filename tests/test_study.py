@@ -260,6 +260,21 @@ def test_exo_explore_meets_both_exo_directions_while_giving_almost_no_torque():
 NOEXO_EVAL = RESULTS / "noexo50_eval_cpu"
 
 
+EXO_SI, EXO_R = "the exo at alpha 0.5 lowers |ankle ROM SI|", "the exo at alpha 0.5 raises ankle r"
+
+
+def _exo_against_its_twin(folder):
+    """`folder`'s alpha-0.5 + exo runs against `noexo50`'s: the two exo directions on the seed means, and
+    per seed whether the exo's |ankle SI| is lower and its ankle r higher."""
+    _, exo, exo_seeds = _seed_means(folder, "alpha=0.50+exo")
+    _, twin, twin_seeds = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    directions = results_lib.check_directions({Condition(0.5): twin, Condition(0.5, exo=True): exo})
+    checked = {d["claim"]: d["holds"] for d in directions if d["claim"] in (EXO_SI, EXO_R)}
+    pairs = list(zip(twin_seeds, exo_seeds, strict=True))
+    return (checked, [e["abs_ankle_si"] < t["abs_ankle_si"] for t, e in pairs],
+            [e["ankle_r"] > t["ankle_r"] for t, e in pairs])
+
+
 @pytest.mark.skipif(not (EXPLORE_EVAL.is_dir() and NOEXO_EVAL.is_dir()), reason="no committed evaluations")
 def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions():
     """`evaluate --study results/noexo50 --condition trained` (32 envs x 20 s, CPU; thirty-third session):
@@ -268,18 +283,12 @@ def test_against_its_twin_without_the_exo_exo_explore_meets_both_exo_directions(
     and raises ankle r (0.979 to 0.985; in 3 of 3), with an exo that gives -0.9 to -2.6 N·m on average.
     The seeds spread more than the gap (exo_explore's |SI| 0.1 to 5.3 %), so neither is shown yet."""
     runs, twin, twin_seeds = _seed_means(NOEXO_EVAL, "alpha=0.50")
-    _, explore, explore_seeds = _seed_means(EXPLORE_EVAL, "alpha=0.50+exo")
     assert [r["source"] for r in runs] == [f"results/noexo50/weakness_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert twin["abs_ankle_si"] == pytest.approx(4.45, abs=0.01)
     assert twin["ankle_r"] == pytest.approx(0.979, abs=1e-3)
-    checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(
-        {Condition(0.5): twin, Condition(0.5, exo=True): explore})}
-    assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
-    assert checked["the exo at alpha 0.5 raises ankle r"] is True
-    pairs = list(zip(twin_seeds, explore_seeds, strict=True))
-    lower = [e["abs_ankle_si"] < t["abs_ankle_si"] for t, e in pairs]
-    higher = [e["ankle_r"] > t["ankle_r"] for t, e in pairs]
+    checked, lower, higher = _exo_against_its_twin(EXPLORE_EVAL)
+    assert checked == {EXO_SI: True, EXO_R: True}
     assert lower == [True, True, False] and higher == [True, True, True]
     # Seed 1 of the twin keeps every env up but walks at 0.38 m/s: the lag rule lets a slow policy go on.
     np.testing.assert_allclose([t["speed"] for t in twin_seeds], [1.23, 0.38, 1.29], atol=0.01)
@@ -295,19 +304,14 @@ def test_after_the_imposed_push_fades_the_exo_gives_as_little_as_without_it():
     twin `noexo50` both exo directions hold (|ankle SI| 4.45 to 2.41 %, lower in 3 of 3 seeds; ankle r 0.979
     to 0.984, higher in 2 of 3), but the deterministic exo gives -1.1 to -2.3 N·m on average, as
     `exo_explore`'s (-0.9 to -2.6): the push did not teach it to assist."""
-    runs, assist, assist_seeds = _seed_means(ASSIST_EVAL, "alpha=0.50+exo")
-    _, twin, twin_seeds = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    runs, assist, _ = _seed_means(ASSIST_EVAL, "alpha=0.50+exo")
     assert [r["source"] for r in runs] == [f"results/exo_assist/exo_0.50_seed{s}" for s in range(3)]
     assert [r["n_fallen"] for r in runs] == [0, 0, 0]
     assert assist["abs_ankle_si"] == pytest.approx(2.41, abs=0.01)
     assert assist["ankle_r"] == pytest.approx(0.984, abs=1e-3)
-    checked = {d["claim"]: d["holds"] for d in results_lib.check_directions(
-        {Condition(0.5): twin, Condition(0.5, exo=True): assist})}
-    assert checked["the exo at alpha 0.5 lowers |ankle ROM SI|"] is True
-    assert checked["the exo at alpha 0.5 raises ankle r"] is True
-    pairs = list(zip(twin_seeds, assist_seeds, strict=True))
-    assert [a["abs_ankle_si"] < t["abs_ankle_si"] for t, a in pairs] == [True, True, True]
-    assert [a["ankle_r"] > t["ankle_r"] for t, a in pairs] == [False, True, True]
+    checked, lower, higher = _exo_against_its_twin(ASSIST_EVAL)
+    assert checked == {EXO_SI: True, EXO_R: True}
+    assert lower == [True, True, True] and higher == [False, True, True]
     torque = [np.asarray(r["exo_torque_mean"], float) for r in runs]
     np.testing.assert_allclose([x.mean() for x in torque], [-2.27, -1.05, -1.72], atol=0.01)
     np.testing.assert_allclose([x.min() for x in torque], [-10.24, -4.82, -9.75], atol=0.01)
