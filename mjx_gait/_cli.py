@@ -508,6 +508,12 @@ def evaluate_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--video", action="store_true", help="render env 0 of each condition (EGL or OSMesa)")
     p.add_argument("--impl", choices=IMPLS, help="MJX implementation (default: the stored config's)")
+    p.add_argument(
+        "--exo-off",
+        action="store_true",
+        help="with --checkpoint of exo runs: the exo stays on the leg (its mass) but unpowered, its command "
+        "held at 0 N·m, so the human actor walks alone; the results' source says so",
+    )
     return p
 
 
@@ -537,6 +543,9 @@ def check_evaluate_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             parser.error(f"--condition: {err}")
         if args.checkpoint and len(labels) != len(args.checkpoint):
             parser.error(f"--condition: got {len(labels)} labels for {len(args.checkpoint)} checkpoints")
+    if args.exo_off and not args.checkpoint:
+        given = "--study" if args.study else "--policy"
+        parser.error(f"--exo-off: only with --checkpoint (runs trained with the exo), not with {given}")
     for path in args.checkpoint or ():
         if not Path(path).exists():
             parser.error(f"--checkpoint {path}: no such file or directory")

@@ -140,6 +140,24 @@ class _NetworkApply:
         return lambda params, obs: policy(params[0], params[1], obs)
 
 
+@dataclasses.dataclass(frozen=True)
+class _ExoOff:
+    """`apply` with the exo's command held at action +1 (ctrl 0: no torque; `GaitEnv._ctrl`)."""
+
+    apply: Any
+    exo: tuple[int, ...]  # the exo's indices in the flat action
+
+    def bind(self, env: GaitEnv) -> _ExoOff:
+        return _ExoOff(_bind(self.apply, env), self.exo)
+
+    def __call__(self, params, obs) -> jax.Array:
+        return jnp.asarray(self.apply(params, obs)).at[jnp.asarray(self.exo)].set(1.0)
+
+
+def _bind(apply, env: GaitEnv):
+    return apply.bind(env) if isinstance(apply, _NetworkApply | _ExoOff) else apply
+
+
 def _apply_and_params(policy) -> tuple[Any, Any]:
     """(hashable apply, params pytree) of a policy: params are an argument of the compiled rollout."""
     if isinstance(policy, checkpoint.LoadedPolicy):
@@ -400,7 +418,7 @@ def _compile(env: GaitEnv, apply, n_steps, metrics_config, record_frames, args) 
     if key is not None and key in _COMPILED:
         return _COMPILED[key], 0.0, True
     t0 = time.perf_counter()
-    bound = apply.bind(env) if isinstance(apply, _NetworkApply) else apply
+    bound = _bind(apply, env)
     fn = make_evaluator(env, bound, n_steps, metrics_config, record_frames, batch_models=batch_models)
     compiled = jax.jit(fn).lower(*args).compile()
     seconds = time.perf_counter() - t0
@@ -479,6 +497,7 @@ class Evaluation:
     seconds: float
     seeds: tuple[int, ...]
     source: str = ""
+    exo_off: bool = False
     mj_model: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
@@ -493,6 +512,7 @@ class Evaluation:
                 seconds=self.seconds,
                 seeds=list(self.seeds),
                 conditions=[c.condition.label for c in self.conditions],
+                exo_off=self.exo_off,
                 env_config=dataclasses.asdict(self.env_config),
                 metrics_config=dataclasses.asdict(self.metrics_config),
                 timing=dataclasses.asdict(self.timing),
@@ -566,6 +586,7 @@ def evaluate(
     condition: Condition | None = None,
     record_frames: bool = False,
     source: str = "",
+    exo_off: bool = False,
 ) -> Evaluation:
     """Deterministic rollouts of `n_envs` envs per seed (and per alpha) in one jit(vmap) call on the device.
 
@@ -581,6 +602,8 @@ def evaluate(
       seed: one seed or several; envs of all seeds are pooled (B = n_envs * len(seeds)).
       metrics_config: gait-event and steady-state settings.
       record_frames: keep env 0's qpos at the control rate (for `render.render_video`).
+      exo_off: hold the exo's command at 0 N·m whatever the policy asks (the exo's mass stays): an
+        exo run's human actor alone. Needs an env with the exo.
     Returns:
       An `Evaluation` with one `ConditionEvaluation` per alpha (metrics, falls, speed, pooled curves) and
       its timing (compile time apart from env-seconds simulated per wall-clock second).
@@ -601,6 +624,10 @@ def evaluate(
         raise ValueError("need at least one seed")
     keys = jnp.concatenate([jax.random.split(jax.random.PRNGKey(s), n_envs) for s in seeds])
     apply, params = _apply_and_params(policy)
+    if exo_off:
+        if not cfg.exo:
+            raise ValueError("exo_off needs an env with the exo (exo=True); this one has exo=False")
+        apply = _ExoOff(apply, tuple(int(i) for i in np.atleast_1d(env.agent_actions["exo"])))
     if alphas is None:
         if condition is None:
             if not isinstance(cfg.alpha, float | int):
@@ -654,6 +681,7 @@ def evaluate(
         seconds=n_steps * cfg.ctrl_dt,
         seeds=seeds,
         source=source,
+        exo_off=exo_off,
         mj_model=env.mj_model,
     )
 
@@ -767,7 +795,9 @@ def _sources(args, parser) -> list[tuple[Any, EnvConfig, Condition | None, str]]
         label = labels[i] if labels else None
         if label is not None and label.exo != env_config.exo:
             parser.error(f"--condition {label.label}: {path} was trained with exo={env_config.exo}")
-        out.append((networks, env_config, label, str(path)))
+        if args.exo_off and not env_config.exo:
+            parser.error(f"--exo-off: {path} was trained without the exo; there is no exo to switch off")
+        out.append((networks, env_config, label, f"{path} (exo off)" if args.exo_off else str(path)))
     return out
 
 
@@ -818,6 +848,7 @@ def run_parsed(parser: argparse.ArgumentParser, args: argparse.Namespace, alphas
                 condition=condition,
                 record_frames=args.video,
                 source=source,
+                exo_off=args.exo_off,
             )
         except ValueError as err:
             parser.error(f"{source}: {err}")

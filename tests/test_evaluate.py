@@ -327,6 +327,8 @@ def test_the_notebooks_full_sweep_is_issue_13s_grid():
         (["--checkpoint", "/nonexistent/run.ckpt"], "/nonexistent/run.ckpt"),
         (["--policy", "sideways"], "sideways"),
         (["--n-envs", "2"], "--checkpoint"),
+        (["--policy", "zero", "--exo-off"], "--exo-off: only with --checkpoint (runs trained with the exo)"),
+        (["--study", "/nonexistent", "--exo-off"], "not with --study"),
     ],
 )
 def test_cli_bad_input_exits_2(args, message, tmp_path, capsys):
@@ -355,6 +357,23 @@ def test_evaluate_validates_arguments(env):
         ev.evaluate(ev.zero_policy(env), env, 1, 0.0)
     with pytest.raises(ValueError, match=r"\(0, 1\]"):
         ev.evaluate(ev.zero_policy(env), env, 1, 1.0, alphas=[1.0, 0.0])
+    with pytest.raises(ValueError, match="exo_off needs an env with the exo.*has exo=False"):
+        ev.evaluate(ev.zero_policy(env), env, 1, 1.0, exo_off=True)
+
+
+def test_exo_off_holds_the_exo_command_at_no_torque_and_leaves_the_rest():
+    """`evaluate(exo_off=True)` / `--exo-off`: whatever the actor asks, the exo's action is +1, ctrl
+    (a - 1) / 2 = 0, so 0 N·m (tests/test_env.py checks that mapping against the physics: action 0.6 gives
+    -20 N·m); the muscles' actions pass through."""
+    asked = jnp.linspace(-1.0, 0.9, 27)  # the exo (index 26) asks for 0.9 here
+    apply = ev._ExoOff(lambda params, obs: asked + params, (26,))
+    out = np.asarray(apply(jnp.float32(0.05), {}))
+    np.testing.assert_allclose(out[:26], np.asarray(asked[:26]) + 0.05, rtol=1e-6)
+    assert out[26] == 1.0
+    assert ev._ExoOff(apply.apply, (26,)) == ev._ExoOff(apply.apply, (26,))  # hashable: compiled once
+    # A plain callable binds to itself; a checkpoint's apply is bound inside (tests/test_study.py: the
+    # exo of results/exo_assist_exo_off_eval_cpu's checkpoints gives 0 N·m).
+    assert apply.bind("env") == apply
 
 
 def test_cli_smoke_zero_policy(tmp_path, capsys):
