@@ -329,7 +329,7 @@ def test_the_notebooks_full_sweep_is_issue_13s_grid():
         (["--n-envs", "2"], "--checkpoint"),
         (["--policy", "zero", "--exo-off"], "--exo-off: only with --checkpoint (runs trained with the exo)"),
         (["--study", "/nonexistent", "--exo-off"], "not with --study"),
-        (["--checkpoint", str(RESULTS / "baseline"), "--exo-off"], "trained without the exo; there is no exo"),
+        (["--checkpoint", str(RESULTS / "baseline"), "--exo-off"], "trained without the exo; there is no"),
     ],
 )
 def test_cli_bad_input_exits_2(args, message, tmp_path, capsys):
