@@ -317,6 +317,38 @@ def test_after_the_imposed_push_fades_the_exo_gives_as_little_as_without_it():
     np.testing.assert_allclose([x.min() for x in torque], [-10.24, -4.82, -9.75], atol=0.01)
 
 
+ASSIST_OFF_EVAL = RESULTS / "exo_assist_exo_off_eval_cpu"
+
+
+@pytest.mark.skipif(not (ASSIST_OFF_EVAL.is_dir() and ASSIST_EVAL.is_dir()),
+                    reason="no committed evaluations")
+def test_with_its_torque_off_the_exo_runs_human_keeps_most_of_the_gap_to_the_twin():
+    """`evaluate --checkpoint results/exo_assist/exo_0.50_seed{s} --exo-off` (32 envs x 20 s each, CPU):
+    the same human actors with the exo on the leg but unpowered. |ankle SI| 1.75 / 3.23 / 3.36 % (2.78)
+    against 0.9 / 3.3 / 3.0 (2.41) with the torque and the twin's 4.45; ankle r 0.985 against 0.984 and
+    0.979. Most of the exo rows' gap to `noexo50` is the human trained beside the exo, not its torque."""
+    import json
+
+    _, on, _ = _seed_means(ASSIST_EVAL, "alpha=0.50+exo")
+    _, twin, _ = _seed_means(NOEXO_EVAL, "alpha=0.50")
+    runs, off = [], []
+    for seed in range(3):
+        doc = json.loads((ASSIST_OFF_EVAL / f"seed{seed}" / "results.json").read_text())
+        (settings,), (run,) = doc["evaluations"], doc["conditions"]
+        assert settings["exo_off"] is True
+        assert run["source"] == f"results/exo_assist/exo_0.50_seed{seed} (exo off)"
+        assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0  # no torque at any phase
+        runs.append(run)
+        off.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
+    assert [r["n_fallen"] for r in runs] == [1, 0, 0]
+    mean = {k: float(np.mean([o[k] for o in off])) for k in off[0]}
+    np.testing.assert_allclose([o["abs_ankle_si"] for o in off], [1.75, 3.23, 3.36], atol=0.01)
+    assert on["abs_ankle_si"] < mean["abs_ankle_si"] < twin["abs_ankle_si"]  # 2.41 < 2.78 < 4.45
+    assert mean["ankle_r"] == pytest.approx(0.985, abs=1e-3)
+    assert twin["ankle_r"] < on["ankle_r"] < mean["ankle_r"]  # 0.979 < 0.984 < 0.985
+    np.testing.assert_allclose([o["speed"] for o in off], [0.98, 0.72, 0.91], atol=0.01)
+
+
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
     import json
 
