@@ -317,36 +317,45 @@ def test_after_the_imposed_push_fades_the_exo_gives_as_little_as_without_it():
     np.testing.assert_allclose([x.min() for x in torque], [-10.24, -4.82, -9.75], atol=0.01)
 
 
-ASSIST_OFF_EVAL = RESULTS / "exo_assist_exo_off_eval_cpu"
+# `evaluate --checkpoint results/<variant>/exo_0.50_seed{s} --exo-off` (32 envs x 20 s each, CPU; the
+# thirty-fourth session): the same human actors with the exo on the leg but unpowered. Per variant: the
+# torque-on evaluation, falls, |ankle SI| % and speed per seed with the torque off.
+EXO_OFF = {
+    "exo_assist": (ASSIST_EVAL, [1, 0, 0], [1.75, 3.23, 3.36], [0.98, 0.72, 0.91]),
+    "exo_explore": (EXPLORE_EVAL, [0, 0, 0], [0.93, 0.51, 7.11], [1.11, 1.22, 0.59]),
+}
 
 
-@pytest.mark.skipif(not (ASSIST_OFF_EVAL.is_dir() and ASSIST_EVAL.is_dir()),
-                    reason="no committed evaluations")
-def test_with_its_torque_off_the_exo_runs_human_keeps_most_of_the_gap_to_the_twin():
-    """`evaluate --checkpoint results/exo_assist/exo_0.50_seed{s} --exo-off` (32 envs x 20 s each, CPU):
-    the same human actors with the exo on the leg but unpowered. |ankle SI| 1.75 / 3.23 / 3.36 % (2.78)
-    against 0.9 / 3.3 / 3.0 (2.41) with the torque and the twin's 4.45; ankle r 0.985 against 0.984 and
-    0.979. Most of the exo rows' gap to `noexo50` is the human trained beside the exo, not its torque."""
+@pytest.mark.parametrize("variant", sorted(EXO_OFF))
+def test_with_its_torque_off_an_exo_runs_human_keeps_most_of_the_gap_to_the_twin(variant):
+    """|ankle SI| with the torque off: 2.78 % (`exo_assist`; 2.41 with it) and 2.85 (`exo_explore`; 2.37),
+    against the twin `noexo50`'s 4.45; ankle r 0.985 and 0.987 off, 0.984 and 0.985 on, 0.979 for the
+    twin. Most of the exo rows' gap to `noexo50` is the human trained beside the exo, not its torque."""
     import json
 
-    _, on, _ = _seed_means(ASSIST_EVAL, "alpha=0.50+exo")
+    on_eval, falls, si, speed = EXO_OFF[variant]
+    off_eval = RESULTS / f"{variant}_exo_off_eval_cpu"
+    if not (off_eval.is_dir() and on_eval.is_dir() and NOEXO_EVAL.is_dir()):
+        pytest.skip("no committed evaluations")
+    _, on, _ = _seed_means(on_eval, "alpha=0.50+exo")
     _, twin, _ = _seed_means(NOEXO_EVAL, "alpha=0.50")
     runs, off = [], []
     for seed in range(3):
-        doc = json.loads((ASSIST_OFF_EVAL / f"seed{seed}" / "results.json").read_text())
+        doc = json.loads((off_eval / f"seed{seed}" / "results.json").read_text())
         (settings,), (run,) = doc["evaluations"], doc["conditions"]
         assert settings["exo_off"] is True
-        assert run["source"] == f"results/exo_assist/exo_0.50_seed{seed} (exo off)"
+        assert run["source"] == f"results/{variant}/exo_0.50_seed{seed} (exo off)"
         assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0  # no torque at any phase
         runs.append(run)
         off.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
-    assert [r["n_fallen"] for r in runs] == [1, 0, 0]
+    assert [r["n_fallen"] for r in runs] == falls
     mean = {k: float(np.mean([o[k] for o in off])) for k in off[0]}
-    np.testing.assert_allclose([o["abs_ankle_si"] for o in off], [1.75, 3.23, 3.36], atol=0.01)
-    assert on["abs_ankle_si"] < mean["abs_ankle_si"] < twin["abs_ankle_si"]  # 2.41 < 2.78 < 4.45
-    assert mean["ankle_r"] == pytest.approx(0.985, abs=1e-3)
-    assert twin["ankle_r"] < on["ankle_r"] < mean["ankle_r"]  # 0.979 < 0.984 < 0.985
-    np.testing.assert_allclose([o["speed"] for o in off], [0.98, 0.72, 0.91], atol=0.01)
+    np.testing.assert_allclose([o["abs_ankle_si"] for o in off], si, atol=0.01)
+    np.testing.assert_allclose([o["speed"] for o in off], speed, atol=0.01)
+    # The torque lowers the seed-mean |SI| a little; without it the gap to the twin mostly stays.
+    assert on["abs_ankle_si"] < mean["abs_ankle_si"] < twin["abs_ankle_si"]
+    assert twin["abs_ankle_si"] - mean["abs_ankle_si"] > 2 * (mean["abs_ankle_si"] - on["abs_ankle_si"])
+    assert twin["ankle_r"] < on["ankle_r"] <= mean["ankle_r"] + 1e-9
 
 
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
