@@ -523,9 +523,10 @@ def test_the_committed_stage_3_members_restore_and_study_json_resumes_them(varia
             if variant == "exo_effort":  # -dt x mean a^2 (unweighted) over the last five iterations
                 assert all(-0.0111 < r["env/reward/effort"] < -0.0105 for r in rows[-5:])
         elif variant == "exo_assist":
-            # The -20 N·m push-off (-3 N·m over the cycle) at full weight for iterations 1-65 (rollouts from
-            # env step 0 to 2,097,152), faded linearly to none at iteration 193 (6,291,456); the env's exo torque
-            # (push plus actor) -11.6 to -11.9 N·m at the first iteration, -3.0 to -4.2 over the last five.
+            # The -20 N·m push-off (-3 N·m over the cycle) at full weight for iterations 1-65 (rollouts
+            # from env step 0 to 2,097,152), faded linearly to none at iteration 193 (6,291,456); the env's
+            # exo torque (push plus actor) -11.6 to -11.9 N·m at the first iteration, -3.0 to -4.2 over the
+            # last five.
             weight = [r["schedule/assist"] for r in rows]
             assert weight[:65] == [1.0] * 65 and weight[192:] == [0.0] * (latest - 192)
             steps = np.array([r["iteration"] - 1 for r in rows[65:192]]) * 2048 * 16
