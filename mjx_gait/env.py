@@ -68,7 +68,7 @@ STATE_SEGMENTS = (
 TERMINATIONS = ("rms", "any")
 
 # Push-off: phase 0 is right heel strike (reference.py); the normative right foot-off is at 59 +- 2 % of
-# the cycle (Schwartz et al. 2008, Free bin: ../shared/data/normative/README.md) and the ankle's
+# the cycle (Schwartz MH et al. (2008) J Biomech 41:1639, free-speed bin) and the ankle's
 # plantarflexion moment and power peak in the late stance before it. The burst spans 35-65 %.
 PUSHOFF_CENTER = 0.5
 PUSHOFF_HALF_WIDTH = 0.15
