@@ -9,7 +9,8 @@
 #              again with 1 epoch (the two give the SGD's share of an iteration), at 16384 and 32768 envs
 #              (minibatch = envs: the same 16 minibatches); then the paper preset (32 x 2048), 1 iteration
 # Knobs: BATCHES (PART=env, default 4096,16384), WALK_ENVS (default "4096 16384 32768"; the first also runs
-# with 1 epoch), PAPER=0 skips the paper preset, EVAL_ARGS (extra benchmarks.evaluate arguments).
+# with 1 epoch unless ONE_EPOCH=0), PAPER=0 skips the paper preset, NATIVE=1 runs native MuJoCo first in
+# PART=train too (the ratio's baseline in the same command), EVAL_ARGS (extra benchmarks.evaluate arguments).
 set -uo pipefail  # no -e: one failing part must not lose the others' lines
 TOTAL_DEFAULT=540
 source "$(dirname "$0")/gpu_common.sh"
@@ -27,9 +28,11 @@ case $PART in
     capped 150 "$PY" -m benchmarks.evaluate --impl "$IMPL" ${EVAL_ARGS:-} --out "$LOG"
     ;;
   train)
+    [[ "${NATIVE:-0}" != 0 ]] && capped 90 "$PY" -m benchmarks.native --processes "${NATIVE_PROCESSES:-16}" \
+        --steps 600 --out "$LOG"
     first=1
     for envs in ${WALK_ENVS:-4096 16384 32768}; do
-      epochs=4; [[ $first == 1 ]] && epochs="4 1"
+      epochs=4; [[ $first == 1 && "${ONE_EPOCH:-1}" != 0 ]] && epochs="4 1"
       for e in $epochs; do
         capped 120 "$PY" -m benchmarks.train --impl "$IMPL" --preset walk --num-envs "$envs" \
             --minibatch-size "$envs" --num-epochs "$e" --steps 2 --warmup 1 --out "$LOG"
