@@ -21,6 +21,15 @@ above the stance's `lowpass` peak and above 2 body weights (BW). Means and popul
 stances of the valid envs (neither fallen nor diverged, as in evaluation). `evaluation_300hz` is
 `metrics.analyze_gait` of the 300 Hz trace itself, pooled as Table 1 pools: the peak force evaluation
 would report for these envs.
+
+    python -m benchmarks.force_sampling --summary results/study/force_sampling_cpu
+
+reads every JSON there, groups them by condition (alpha, and the exo from each checkpoint's
+run_config.json), and writes summary.md: per condition the seed means (and a 95 % Student t interval over
+seeds) of the evaluation's 300 Hz peak, the low-passed peak and the post-impact low-passed peak, each leg,
+the left leg's share of each (per seed, then the mean, as the study's directions take it), and whether
+the paper's "peak force shifts to the left leg with weakness" holds for each measure by the study's own
+rule (`results.check_directions`).
 """
 
 from __future__ import annotations
@@ -254,10 +263,81 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+# summary.md's measures: (label, where in a result's legs[leg]).
+MEASURES = (
+    ("300 Hz peak (Table 1)", ("peak_N", "300Hz")),
+    ("low-passed peak", ("peak_N", "lowpass")),
+    ("post-impact low-passed peak", ("post_impact_peak_N", "lowpass")),
+)
+
+
+def _condition(result: dict):
+    from mjx_gait import paper
+
+    config = Path(result["checkpoint"]) / "run_config.json"
+    exo = bool(json.loads(config.read_text())["env"].get("exo", False)) if config.is_file() else False
+    return paper.Condition(result["alpha"], exo=exo)
+
+
+def _mean_ci(values) -> tuple[float, float | None]:
+    from scipy import stats
+
+    x = np.asarray(values, float)
+    if x.size < 2:
+        return float(x.mean()), None
+    return float(x.mean()), float(stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def summarize_dir(folder) -> Path:
+    """summary.md of every force_sampling JSON in `folder` (module docstring)."""
+    from mjx_gait import results as results_lib
+
+    folder = Path(folder)
+    groups: dict = {}
+    for path in sorted(folder.glob("*.json")):
+        result = json.loads(path.read_text())
+        if "legs" in result:
+            groups.setdefault(_condition(result), []).append(result)
+    if not groups:
+        raise SystemExit(f"--summary {folder}: no force_sampling JSON there")
+    order = sorted(groups, key=lambda c: (c.exo, -c.alpha))
+    fmt = lambda m, h: f"{m:.0f}" + ("" if h is None else f" ± {h:.0f}")  # noqa: E731
+    n_envs = ", ".join(sorted({str(r["n_envs"]) for g in groups.values() for r in g}))
+    header = " | ".join(f"{label} L / R [N] | left share" for label, _ in MEASURES)
+    lines = ["# Peak contact force by sampling and filter, per condition (mean over seeds ± 95 % CI)", "",
+             f"From `python -m benchmarks.force_sampling` ({n_envs} envs per run). Left share: the mean over "
+             "seeds of L / (L + R).", "", f"| condition | seeds | {header} |",
+             "|---|---|" + "---|---|" * len(MEASURES)]
+    shares: dict = {label: {} for label, _ in MEASURES}
+    for cond in order:
+        cells = []
+        for label, (kind, name) in MEASURES:
+            lr = [_mean_ci([r["legs"][leg][kind][name]["mean"] for r in groups[cond]]) for leg in LEGS]
+            # As the study's directions: each seed's share, then their mean.
+            share = float(np.mean([r["legs"]["left"][kind][name]["mean"] / sum(
+                r["legs"][leg][kind][name]["mean"] for leg in LEGS) for r in groups[cond]]))
+            shares[label][cond] = {"left_force_share": share}
+            cells.append(f"{fmt(*lr[0])} / {fmt(*lr[1])} | {share:.3f}")
+        lines.append(f"| {cond.label} | {len(groups[cond])} | " + " | ".join(cells) + " |")
+    paper_share = {c: v["left_force_share"] for c, v in results_lib.paper_direction_values().items()}
+    by_order = sorted(paper_share, key=lambda c: (c.exo, -c.alpha))
+    lines += ["", "Paper's left share: " + ", ".join(f"{c.label} {paper_share[c]:.3f}" for c in by_order), "",
+              f"| measure | {results_lib.WEAKNESS_DIRECTIONS[3][0]} |", "|---|---|"]
+    word = {True: "holds", False: "does not hold", None: "not measured"}
+    nan = {key: math.nan for _, key, _ in results_lib.WEAKNESS_DIRECTIONS}
+    for label, values in shares.items():
+        checked = results_lib.check_directions({c: {**nan, **v} for c, v in values.items()})
+        lines.append(f"| {label} | {word[checked[3]['holds']]} |")
+    out = folder / "summary.md"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.force_sampling",
                                      description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", required=True, help="a run directory or checkpoint")
+    parser.add_argument("--checkpoint", help="a run directory or checkpoint")
+    parser.add_argument("--summary", metavar="DIR", help="instead: summary.md of the JSON results in DIR")
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--seconds", type=float, default=6.0, help="simulated seconds per env")
     parser.add_argument("--seed", type=int, default=0, help="reset keys, as evaluate's --seed")
@@ -267,6 +347,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
                         help="ms after heel strike left out of the post-impact peaks")
     parser.add_argument("--out", help="write the JSON here")
     args = parser.parse_args(argv)
+    if args.summary:
+        path = summarize_dir(args.summary)
+        print(path.read_text())
+        return {"summary": str(path)}
+    if not args.checkpoint:
+        parser.error("give --checkpoint DIR (or --summary DIR)")
     if args.n_envs < 1 or not (math.isfinite(args.seconds) and args.seconds > 2.0):
         parser.error(f"--n-envs {args.n_envs} and --seconds {args.seconds}: need >= 1 env and > 2 s "
                      "(stances count from 2 s)")

@@ -1,5 +1,6 @@
 """benchmarks.force_sampling: the sampling, filter and stance arithmetic on synthetic forces."""
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -113,3 +114,35 @@ def test_analyze_uses_the_metrics_stances_and_reproduces_the_evaluation_peak():
         assert r["peak_phase_pct"]["1200Hz"] == pytest.approx(100 * (360 + 0.95) / (719 + 1.9))
     e = result["evaluation_300hz"]
     assert e["n_cycles"] == [2, 2] and e["peak_force_mean_N"] == pytest.approx([bw, bw])
+
+
+def _sampled(tmp_path, name, alpha, exo, peaks):
+    """A force_sampling JSON with the given {measure: (left, right)} peaks and its run's config."""
+    run = tmp_path / "runs" / name
+    run.mkdir(parents=True)
+    (run / "run_config.json").write_text(json.dumps({"env": {"alpha": alpha, "exo": exo}}))
+    legs = {leg: {"peak_N": {"300Hz": {"mean": peaks["raw"][k]}, "lowpass": {"mean": peaks["low"][k]}},
+                  "post_impact_peak_N": {"lowpass": {"mean": peaks["post"][k]}}}
+            for k, leg in enumerate(fs.LEGS)}
+    out = tmp_path / "sampled" / f"{name}.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps({"checkpoint": str(run), "alpha": alpha, "n_envs": 32, "legs": legs}))
+
+
+def test_summary_groups_by_condition_and_checks_the_left_shift_by_the_study_rule(tmp_path):
+    # raw: the left share falls at 0.5 (breaks the rule); post: it rises 0.5 -> 0.6 -> 0.75 (holds).
+    _sampled(tmp_path, "a1_s0", 1.0, False, {"raw": (600, 400), "low": (500, 500), "post": (500, 500)})
+    _sampled(tmp_path, "a1_s1", 1.0, False, {"raw": (600, 400), "low": (500, 500), "post": (500, 500)})
+    _sampled(tmp_path, "a075", 0.75, False, {"raw": (700, 300), "low": (500, 500), "post": (600, 400)})
+    _sampled(tmp_path, "a05", 0.5, False, {"raw": (500, 500), "low": (500, 500), "post": (750, 250)})
+    _sampled(tmp_path, "exo", 0.5, True, {"raw": (500, 500), "low": (500, 500), "post": (900, 100)})
+    text = fs.summarize_dir(tmp_path / "sampled").read_text()
+    lines = text.splitlines()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in lines if line.startswith("| alpha")}
+    assert set(rows) == {"alpha=1.00", "alpha=0.75", "alpha=0.50", "alpha=0.50+exo"}
+    assert "| alpha=1.00 | 2 | 600 ± 0 / 400 ± 0 | 0.600 |" in rows["alpha=1.00"]
+    assert rows["alpha=0.50"].endswith("| 750 / 250 | 0.750 |")  # one seed: no interval
+    assert rows["alpha=0.50+exo"].endswith("| 900 / 100 | 0.900 |")  # the exo row stays out of the rule
+    verdicts = dict(line.strip("| ").split(" | ") for line in lines[-3:])
+    assert verdicts == {"300 Hz peak (Table 1)": "does not hold", "low-passed peak": "does not hold",
+                        "post-impact low-passed peak": "holds"}
