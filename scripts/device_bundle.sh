@@ -13,7 +13,10 @@ set -euo pipefail
 top=$(git rev-parse --show-toplevel); cd "$top"
 cache=${MJX_GAIT_DEVICE_CACHE:-$HOME/.cache/mjx_gait_device}
 PYTHON=${PYTHON:-python3} "${SHARED_BUNDLE:-../shared/tools/device-bundle.sh}" && exit 0 || true
-tree=$(git ls-files -z | du -cb --files0-from=- 2>/dev/null | tail -1 | cut -f1)
+# What a call carries: tracked files that exist (`scripts/device_tree.sh trim` removes some) and untracked
+# ones git does not ignore.
+tree=$( { git ls-files -z; git ls-files -z --others --exclude-standard; } \
+  | { du -cb --files0-from=- 2>/dev/null || true; } | tail -1 | cut -f1)
 cd "${BUNDLE_DIR:-$top}"
 wv=$(${PYTHON:-python3} -c "import importlib.metadata as m; print(m.version('warp-lang'))" 2>/dev/null || echo 1.18.0)
 warp=$cache/warp-$wv.tar.xz

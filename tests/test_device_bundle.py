@@ -15,7 +15,10 @@ SPARE = 5 * 1024 * 1024  # the script's margin beside the tree
 
 
 def _tree_bytes():
+    """What a call carries: the tracked files that exist and the untracked ones git does not ignore."""
     files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout
+    files += subprocess.run(["git", "ls-files", "-z", "--others", "--exclude-standard"], cwd=REPO,
+                            capture_output=True, check=True).stdout
     return sum((REPO / f).stat().st_size for f in files.decode().split("\0") if f and (REPO / f).is_file())
 
 
