@@ -274,9 +274,12 @@ MEASURES = (
 def _condition(result: dict):
     from mjx_gait import paper
 
-    config = Path(result["checkpoint"]) / "run_config.json"
-    exo = bool(json.loads(config.read_text())["env"].get("exo", False)) if config.is_file() else False
-    return paper.Condition(result["alpha"], exo=exo)
+    # The checkpoint as given on the command line: from here, or from the checkout's root.
+    where = [Path(result["checkpoint"]), Path(__file__).resolve().parents[1] / result["checkpoint"]]
+    config = next((p / "run_config.json" for p in where if (p / "run_config.json").is_file()), None)
+    if config is None:
+        raise SystemExit(f"{result['checkpoint']}: no run_config.json there, so its exo is unknown")
+    return paper.Condition(result["alpha"], exo=bool(json.loads(config.read_text())["env"].get("exo", False)))
 
 
 def _mean_ci(values) -> tuple[float, float | None]:

@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -146,3 +147,28 @@ def test_summary_groups_by_condition_and_checks_the_left_shift_by_the_study_rule
     verdicts = dict(line.strip("| ").split(" | ") for line in lines[-3:])
     assert verdicts == {"300 Hz peak (Table 1)": "does not hold", "low-passed peak": "does not hold",
                         "post-impact low-passed peak": "holds"}
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "results" / "study" / "force_sampling_cpu"
+
+
+@pytest.mark.skipif(not (COMMITTED / "summary.md").is_file(), reason="no committed force_sampling runs")
+def test_committed_runs_reproduce_the_study_evaluation_and_their_summary(tmp_path):
+    # Each run's own 300 Hz pass (its trace recorded every substep, then every 4th taken) against the
+    # study's evaluation of the same checkpoint, envs and resets (seeds.json): an independent path to
+    # Table 1's peak force.
+    seeds = json.loads((COMMITTED.parents[0] / "eval_cpu" / "seeds.json").read_text())
+    by_source = {e["source"]: e["peak_force_mean"] for entries in seeds.values() for e in entries}
+    runs = sorted(COMMITTED.glob("*_32x20.json"))
+    assert len(runs) == 15  # 5 conditions x 3 seeds
+    for path in runs:
+        result = json.loads(path.read_text())
+        assert result["n_envs"] == 32 and result["seconds"] == pytest.approx(20.0)
+        ours = result["evaluation_300hz"]["peak_force_mean_N"]
+        assert ours == pytest.approx(by_source[result["checkpoint"]], rel=1e-4), path.name
+        for leg in fs.LEGS:  # the 300 Hz peaks over the same stances, read off the 1200 Hz trace
+            assert result["legs"][leg]["peak_N"]["300Hz"]["mean"] <= result["legs"][leg]["peak_N"]["1200Hz"][
+                "mean"]
+    for path in runs:
+        (tmp_path / path.name).write_bytes(path.read_bytes())
+    assert fs.summarize_dir(tmp_path).read_text() == (COMMITTED / "summary.md").read_text()
