@@ -1,7 +1,7 @@
 """Peak contact force against its sampling: is Table 1's peak an impact spike or a sustained load?
 
     python -m benchmarks.force_sampling --checkpoint results/study/control/weakness_1.00_seed0 \
-        [--n-envs 8] [--seconds 6] [--seed 0] --out results/study/force_sampling_cpu/weakness_1.00_seed0.json
+        --n-envs 32 --seconds 20 --out results/study/force_sampling_cpu/control_weakness_1.00_seed0_32x20.json
 
 The checkpoint's deterministic policy walks as in evaluation (`mjx_gait.evaluate`, `study`): fresh resets
 from `jax.random.split(PRNGKey(seed), n_envs)`, the env at alpha 1 with the run's right-leg strength as a

@@ -3,7 +3,8 @@
 # so the install bundle took 16 calls. `trim` removes from the working tree the committed files under
 # results/ and benchmarks/results/ that a GPU command does not read (all but the KEEP folders), so that
 # `scripts/device_bundle.sh` then packs the bundle into 4 calls; `restore` checks them out again. Only
-# files identical to HEAD are removed (git holds every byte of them); anything changed or new is refused.
+# files identical to HEAD are removed (git holds every byte of them): a change to any of them is refused,
+# and untracked files stay.
 #   scripts/device_tree.sh trim [KEEP ...]   (default KEEP: results/study/weakness results/study/control)
 #   scripts/device_tree.sh restore
 set -euo pipefail
