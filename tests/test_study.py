@@ -358,6 +358,35 @@ def test_with_its_torque_off_an_exo_runs_human_keeps_most_of_the_gap_to_the_twin
     assert twin["ankle_r"] < on["ankle_r"] <= mean["ankle_r"] + 1e-9
 
 
+def test_table1s_exo_row_is_more_symmetric_with_its_torque_off():
+    """`exo_kl` (Table 1's exo row) with the exo's command held at 0: |ankle SI| 2.90 / 3.15 / 5.97 %
+    (4.01) against 7.14 / 3.79 / 5.39 (5.44) with its torque, ankle r 0.986 against 0.983; alpha 0.5
+    without the exo 7.82 %, 0.984. The row's |SI| gain over alpha 0.5 is not the torque's. Seed 0 steps in
+    place with the torque off (-0.01 m/s; 0.69 with it)."""
+    import json
+
+    off_eval = RESULTS / "exo_kl_exo_off_eval_cpu"
+    if not (off_eval.is_dir() and STUDY_EVAL.is_dir()):
+        pytest.skip("no committed evaluations")
+    _, on, _ = _seed_means(STUDY_EVAL, "alpha=0.50+exo")
+    _, base, _ = _seed_means(STUDY_EVAL, "alpha=0.50")
+    off, falls = [], []
+    for seed in range(3):
+        doc = json.loads((off_eval / f"seed{seed}" / "results.json").read_text())
+        (settings,), (run,) = doc["evaluations"], doc["conditions"]
+        assert settings["exo_off"] is True
+        assert run["source"] == f"results/study/exo_kl/exo_0.50_seed{seed} (exo off)"
+        assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0
+        falls.append(run["n_fallen"])
+        off.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
+    assert falls == [0, 1, 0]
+    np.testing.assert_allclose([o["abs_ankle_si"] for o in off], [2.90, 3.15, 5.97], atol=0.01)
+    np.testing.assert_allclose([o["speed"] for o in off], [-0.01, 1.30, 0.90], atol=0.01)
+    mean = {k: float(np.mean([o[k] for o in off])) for k in off[0]}
+    assert mean["abs_ankle_si"] < on["abs_ankle_si"] < base["abs_ankle_si"]
+    assert on["ankle_r"] < base["ankle_r"] < mean["ankle_r"]
+
+
 def test_study_folders_put_results_study_stages_before_the_baseline(tmp_path, monkeypatch):
     import json
 
