@@ -326,12 +326,28 @@ EXO_OFF = {
 }
 
 
+def _exo_off_runs(off_eval, run_dir):
+    """The three seeds of an `evaluate --exo-off` folder (seed<s>/results.json): each run, checked to be
+    `run_dir`'s seed with the exo's torque 0 at every phase, and its direction values."""
+    import json
+
+    runs, values = [], []
+    for seed in range(3):
+        doc = json.loads((off_eval / f"seed{seed}" / "results.json").read_text())
+        (settings,), (run,) = doc["evaluations"], doc["conditions"]
+        assert settings["exo_off"] is True
+        assert run["source"] == f"{run_dir}/exo_0.50_seed{seed} (exo off)"
+        assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0  # no torque at any phase
+        runs.append(run)
+        values.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
+    return runs, values
+
+
 @pytest.mark.parametrize("variant", sorted(EXO_OFF))
 def test_with_its_torque_off_an_exo_runs_human_keeps_most_of_the_gap_to_the_twin(variant):
     """|ankle SI| with the torque off: 2.78 % (`exo_assist`; 2.41 with it) and 2.85 (`exo_explore`; 2.37),
     against the twin `noexo50`'s 4.45; ankle r 0.985 and 0.987 off, 0.984 and 0.985 on, 0.979 for the
     twin. Most of the exo rows' gap to `noexo50` is the human trained beside the exo, not its torque."""
-    import json
 
     on_eval, falls, si, speed = EXO_OFF[variant]
     off_eval = RESULTS / f"{variant}_exo_off_eval_cpu"
@@ -339,15 +355,7 @@ def test_with_its_torque_off_an_exo_runs_human_keeps_most_of_the_gap_to_the_twin
         pytest.skip("no committed evaluations")
     _, on, _ = _seed_means(on_eval, "alpha=0.50+exo")
     _, twin, _ = _seed_means(NOEXO_EVAL, "alpha=0.50")
-    runs, off = [], []
-    for seed in range(3):
-        doc = json.loads((off_eval / f"seed{seed}" / "results.json").read_text())
-        (settings,), (run,) = doc["evaluations"], doc["conditions"]
-        assert settings["exo_off"] is True
-        assert run["source"] == f"results/{variant}/exo_0.50_seed{seed} (exo off)"
-        assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0  # no torque at any phase
-        runs.append(run)
-        off.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
+    runs, off = _exo_off_runs(off_eval, f"results/{variant}")
     assert [r["n_fallen"] for r in runs] == falls
     mean = {k: float(np.mean([o[k] for o in off])) for k in off[0]}
     np.testing.assert_allclose([o["abs_ankle_si"] for o in off], si, atol=0.01)
@@ -363,23 +371,14 @@ def test_table1s_exo_row_is_more_symmetric_with_its_torque_off():
     (4.01) against 7.14 / 3.79 / 5.39 (5.44) with its torque, ankle r 0.986 against 0.983; alpha 0.5
     without the exo 7.82 %, 0.984. The row's |SI| gain over alpha 0.5 is not the torque's. Seed 0 steps in
     place with the torque off (-0.01 m/s; 0.69 with it)."""
-    import json
 
     off_eval = RESULTS / "exo_kl_exo_off_eval_cpu"
     if not (off_eval.is_dir() and STUDY_EVAL.is_dir()):
         pytest.skip("no committed evaluations")
     _, on, _ = _seed_means(STUDY_EVAL, "alpha=0.50+exo")
     _, base, _ = _seed_means(STUDY_EVAL, "alpha=0.50")
-    off, falls = [], []
-    for seed in range(3):
-        doc = json.loads((off_eval / f"seed{seed}" / "results.json").read_text())
-        (settings,), (run,) = doc["evaluations"], doc["conditions"]
-        assert settings["exo_off"] is True
-        assert run["source"] == f"results/study/exo_kl/exo_0.50_seed{seed} (exo off)"
-        assert np.abs(np.asarray(run["exo_torque_mean"], float)).max() == 0.0
-        falls.append(run["n_fallen"])
-        off.append(results_lib.direction_values(results_lib.ConditionResult.from_dict(run)))
-    assert falls == [0, 1, 0]
+    runs, off = _exo_off_runs(off_eval, "results/study/exo_kl")
+    assert [r["n_fallen"] for r in runs] == [0, 1, 0]
     np.testing.assert_allclose([o["abs_ankle_si"] for o in off], [2.90, 3.15, 5.97], atol=0.01)
     np.testing.assert_allclose([o["speed"] for o in off], [-0.01, 1.30, 0.90], atol=0.01)
     mean = {k: float(np.mean([o[k] for o in off])) for k in off[0]}
