@@ -272,14 +272,14 @@ MEASURES = (
 
 
 def _condition(result: dict):
-    from mjx_gait import paper
+    from mjx_gait import checkpoint, paper
 
     # The checkpoint as given on the command line: from here, or from the checkout's root.
     where = [Path(result["checkpoint"]), Path(__file__).resolve().parents[1] / result["checkpoint"]]
-    config = next((p / "run_config.json" for p in where if (p / "run_config.json").is_file()), None)
+    config = next((c for c in map(checkpoint.read_run_config, filter(Path.is_dir, where)) if c), None)
     if config is None:
-        raise SystemExit(f"{result['checkpoint']}: no run_config.json there, so its exo is unknown")
-    return paper.Condition(result["alpha"], exo=bool(json.loads(config.read_text())["env"].get("exo", False)))
+        raise SystemExit(f"{result['checkpoint']}: no run config there, so its exo is unknown")
+    return paper.Condition(result["alpha"], exo=bool(config["env"].get("exo", False)))
 
 
 def _mean_ci(values) -> tuple[float, float | None]:
