@@ -30,8 +30,8 @@ case ${1:-} in
   restore)
     [ -e "$list" ] || { echo "nothing to restore"; exit 0; }
     # A file a later commit removed stays removed.
-    while IFS= read -r f; do git cat-file -e "HEAD:$f" 2>/dev/null && printf '%s\0' "$f"; done < "$list" \
-      | xargs -0 -r git checkout HEAD --
+    { grep -Fxf <(git ls-tree -r --name-only HEAD -- results benchmarks/results) "$list" || true; } \
+      | tr '\n' '\0' | xargs -0 -r git checkout HEAD --
     rm -f "$list"
     echo "restored"
     ;;

@@ -67,3 +67,15 @@ def test_trim_refuses_uncommitted_changes_and_touches_nothing(tmp_path):
     assert result.returncode == 1 and "results/NOTES.md" in result.stdout
     assert (repo / "results/NOTES.md").read_text() == "notes, edited"
     assert all((repo / name).exists() for name in files)
+
+
+def test_restore_leaves_out_what_a_later_commit_removed(tmp_path):
+    repo, files = _repo(tmp_path)
+    assert _run(repo, "trim").returncode == 0
+    _git(repo, "rm", "-q", "--cached", "results/NOTES.md")
+    _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "drop the notes")
+    result = _run(repo, "restore")
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert not (repo / "results/NOTES.md").exists()
+    assert (repo / "results/study/eval_cpu/table1.md").read_text() == "table"
+    assert "nothing to restore" in _run(repo, "restore").stdout
